@@ -1,0 +1,1 @@
+"""Built-in benchmark cases, one per folder (installed as ``shiftbench_cases``)."""

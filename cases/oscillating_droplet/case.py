@@ -1,0 +1,155 @@
+"""Oscillating droplet (Monaghan & Rafiee, IJNMF 71 (2013) 537; NIIPS paper Table I).
+
+A disk of radius R in the body force f = -Omega^2 x, initial velocity
+u = A0 x, v = -A0 y and the consistent pressure P0 (1 - r^2/R^2). The exact
+inviscid solution stays an ellipse with semi-axes a (x) and b (y) (physics.md 6.2):
+
+    A' = (A^2 + Omega^2)(b^2 - a^2)/(a^2 + b^2),   a' = A a,   b' = -A b
+"""
+from __future__ import annotations
+
+import functools
+import math
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from shiftbench import hookimpl
+from shiftbench.api import Case, Parameter, ParameterError, ParticleState
+
+
+@functools.lru_cache(maxsize=16)
+def exact_solution(R: float, A0: float, Omega: float, t_max: float):
+    """Dense solution t -> (A [1/s], a [m], b [m]) of the ellipse ODE on [0, t_max]."""
+
+    def rhs(t, y):
+        A, a, b = y
+        a2, b2 = a * a, b * b
+        return [(A * A + Omega * Omega) * (b2 - a2) / (a2 + b2), A * a, -A * b]
+
+    sol = solve_ivp(rhs, (0.0, t_max), [A0, R, R], method="DOP853", rtol=1e-12, atol=1e-14,
+                    dense_output=True)
+    if not sol.success:
+        raise RuntimeError(f"exact droplet solution failed: {sol.message}")
+    return sol.sol
+
+
+class OscillatingDroplet(Case):
+    """2D droplet oscillating in f = -Omega^2 x; exact ellipse solution and energies."""
+
+    name = "oscillating_droplet"
+    description = "oscillating droplet in a central force field (Monaghan & Rafiee 2013; NIIPS Table I)"
+    parameters = {
+        "dx": Parameter(0.01, "m", "initial particle spacing", low=0.0, low_open=True),
+        "t_end": Parameter(20.0, "s", "end time", low=0.0, low_open=True),
+        "R": Parameter(1.0, "m", "initial radius", low=0.0, low_open=True),
+        "A0": Parameter(1.0, "1/s", "initial strain rate sigma_0 (u = A0 x, v = -A0 y)"),
+        "Omega": Parameter(1.0, "1/s", "body-force parameter, f = -Omega^2 x", low=0.0),
+        "h_over_dx": Parameter(1.5, "-", "smoothing length over spacing", low=1.0, high=3.0),
+        "c0": Parameter(15.0, "m/s", "artificial speed of sound", low=0.0, low_open=True),
+        "rho0": Parameter(1000.0, "kg/m^3", "reference density", low=0.0, low_open=True),
+        "U": Parameter(1.0, "m/s", "reference velocity (Table I)", low=0.0, low_open=True),
+    }
+    #: the paper's instants: tU/R = 15.687 (3.25 periods) and the end time 20 s
+    sample_instants = (15.687, 20.0)
+    min_radius_over_dx = 10.0
+
+    def check(self) -> None:
+        if self.R / self.dx < self.min_radius_over_dx:
+            raise ParameterError(
+                f"dx = {self.dx:g} m is too coarse for {self.name}: "
+                f"need dx <= R/{self.min_radius_over_dx:g} = {self.R / self.min_radius_over_dx:g} m")
+
+    @property
+    def h(self) -> float:
+        return self.h_over_dx * self.dx
+
+    def warmup_copy(self) -> "OscillatingDroplet":
+        return type(self)(**{**self.params, "dx": self.R / self.min_radius_over_dx})
+
+    # -- initial state -------------------------------------------------------------------------
+    def lattice(self) -> np.ndarray:
+        """Square lattice, spacing dx, offset dx/2 from the centre, cut at r < R: (2, N)."""
+        k = math.ceil(self.R / self.dx)
+        s = (np.arange(-k, k) + 0.5) * self.dx
+        x, y = np.meshgrid(s, s, indexing="xy")
+        keep = x * x + y * y < self.R * self.R
+        return np.ascontiguousarray(np.stack([x[keep], y[keep]]))
+
+    def build(self, eos) -> ParticleState:
+        """Lattice disk with u = A0 x, v = -A0 y, p = P0 (1 - r^2/R^2), rho from eos, m = rho dx^2."""
+        self.eos = eos
+        pos = self.lattice()
+        n = pos.shape[1]
+        p0 = self.rho0 * (self.A0 ** 2 + self.Omega ** 2) * self.R ** 2 / 2.0
+        pressure = p0 * (1.0 - (pos[0] ** 2 + pos[1] ** 2) / self.R ** 2)
+        data = np.empty((5, n))
+        data[0:2] = pos
+        data[2] = self.A0 * pos[0]
+        data[3] = -self.A0 * pos[1]
+        data[4] = eos.density(pressure)
+        state = ParticleState(data, data[4] * self.dx ** 2)
+        self._e0 = self.energies(state)
+        return state
+
+    def body_force(self, pos: np.ndarray) -> np.ndarray:
+        return -self.Omega ** 2 * pos
+
+    # -- exact solution and metrics ------------------------------------------------------------
+    def exact(self, t: float) -> tuple[float, float, float]:
+        """(A, a, b) of the inviscid solution at t [s]."""
+        A, a, b = exact_solution(self.R, self.A0, self.Omega, max(self.t_end, 20.0))(t)
+        return float(A), float(a), float(b)
+
+    def exact_energies(self, t: float) -> tuple[float, float]:
+        """(E_k, E_p) [J/m] of the exact solution (physics.md 6.3)."""
+        A, a, b = self.exact(t)
+        common = self.rho0 * math.pi * a * b * (a * a + b * b) / 8.0
+        return common * A * A, common * self.Omega ** 2
+
+    def energies(self, state: ParticleState) -> tuple[float, float, float]:
+        """(kinetic, potential, compressible) energy [J/m] of the particles."""
+        m, d = state.mass, state.data
+        ek = 0.5 * float(np.dot(m, d[2] ** 2 + d[3] ** 2))
+        ep = 0.5 * self.Omega ** 2 * float(np.dot(m, d[0] ** 2 + d[1] ** 2))
+        ec = float(np.dot(m, self.eos.energy(d[4])))
+        return ek, ep, ec
+
+    def semi_axes(self, state: ParticleState) -> tuple[float, float, float, float]:
+        """(a, b) from mass-weighted second moments (uniform ellipse: <x^2> = a^2/4) and
+        (a, b) from the extent plus dx/2 (physics.md 6.4)."""
+        m, x, y = state.mass, state.data[0], state.data[1]
+        mt = m.sum()
+        xc, yc = np.dot(m, x) / mt, np.dot(m, y) / mt
+        a = 2.0 * math.sqrt(np.dot(m, (x - xc) ** 2) / mt)
+        b = 2.0 * math.sqrt(np.dot(m, (y - yc) ** 2) / mt)
+        a_ext = 0.5 * (x.max() - x.min()) + 0.5 * self.dx
+        b_ext = 0.5 * (y.max() - y.min()) + 0.5 * self.dx
+        return a, b, a_ext, b_ext
+
+    def measure(self, state: ParticleState, t: float) -> dict[str, float]:
+        a, b, a_ext, b_ext = self.semi_axes(state)
+        _, a_ex, b_ex = self.exact(t)
+        ek, ep, ec = self.energies(state)
+        ek0, ep0, ec0 = self._e0
+        ek_ex, ep_ex = self.exact_energies(t)
+        mech0 = ek0 + ep0
+        return {
+            "a_sph": a, "b_sph": b, "a_extent": a_ext, "b_extent": b_ext,
+            "a_exact": a_ex, "b_exact": b_ex,
+            "axis_error_a": abs(a - a_ex) / a_ex, "axis_error_b": abs(b - b_ex) / b_ex,
+            "axis_error_a_extent": abs(a_ext - a_ex) / a_ex,
+            "axis_error_b_extent": abs(b_ext - b_ex) / b_ex,
+            "kinetic_energy": ek, "potential_energy": ep, "compressible_energy": ec,
+            "kinetic_energy_exact": ek_ex, "potential_energy_exact": ep_ex,
+            "mechanical_energy_error": (ek + ep + ec - (ek0 + ep0 + ec0)) / mech0,
+            "mechanical_energy_error_no_ec": (ek + ep - mech0) / mech0,
+            "total_mass": float(state.mass.sum()),
+            "area_error": a * b / (a_ex * b_ex) - 1.0,
+            "volume_error": float(state.volume.sum()) / (math.pi * self.R ** 2) - 1.0,
+        }
+
+
+@hookimpl
+def shiftbench_register_cases():
+    return [OscillatingDroplet]

@@ -1,0 +1,1 @@
+"""Built-in shifting methods, one per file (installed as ``shiftbench_plugins``)."""

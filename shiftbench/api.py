@@ -1,0 +1,270 @@
+"""The public contract of shiftbench: Shifter, Case and Solver base classes.
+
+A plugin subclasses one of these, declares its parameters in a class-level
+``parameters`` dict and is advertised through a ``shiftbench_register_*`` hook.
+Particle data is structure-of-arrays: ``state.data`` is a (5, N) float64 array
+whose rows are x, y, u, v, rho (SI units: m, m/s, kg/m^3); vectors handed to
+and returned by plugins are (2, N) arrays (row 0 = x component).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import numpy as np
+
+__all__ = [
+    "Parameter", "ParameterError", "Component", "ParticleState", "ShiftContext",
+    "ShiftResult", "Shifter", "Case", "Solver",
+]
+
+
+class ParameterError(ValueError):
+    """A parameter value or name that cannot be accepted (message is one line)."""
+
+
+_BOOL_WORDS = {"true": True, "1": True, "yes": True, "on": True,
+               "false": False, "0": False, "no": False, "off": False}
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """A declared plugin parameter: default value, unit and a one-line doc.
+
+    The type is the type of ``default`` (float, int, bool or str). ``choices``
+    restricts a str parameter; ``low``/``high`` bound a number (``low_open``
+    makes the lower bound strict, e.g. a spacing that must be > 0).
+    """
+
+    default: Any
+    unit: str = "-"
+    doc: str = ""
+    choices: tuple = ()
+    low: float | None = None
+    high: float | None = None
+    low_open: bool = False
+
+    @property
+    def type(self) -> type:
+        return type(self.default)
+
+    def convert(self, name: str, value: Any) -> Any:
+        """Return ``value`` (a string from the command line or a Python value) as this type."""
+        kind = self.type
+        try:
+            if kind is bool:
+                if isinstance(value, str):
+                    value = _BOOL_WORDS[value.strip().lower()]
+                value = bool(value)
+            elif kind is int:
+                if isinstance(value, float) and not value.is_integer():
+                    raise ValueError
+                value = int(value)
+            elif kind is float:
+                value = float(value)
+                if not math.isfinite(value):
+                    raise ValueError
+            else:
+                value = str(value)
+        except (ValueError, KeyError, TypeError):
+            raise ParameterError(
+                f"parameter '{name}' expects {kind.__name__}, got {value!r}") from None
+        if self.choices and value not in self.choices:
+            raise ParameterError(
+                f"parameter '{name}' must be one of {', '.join(map(str, self.choices))}; got {value!r}")
+        if self.low is not None and (value < self.low or (self.low_open and value == self.low)):
+            op = ">" if self.low_open else ">="
+            raise ParameterError(f"parameter '{name}' must be {op} {self.low:g}; got {value!r}")
+        if self.high is not None and value > self.high:
+            raise ParameterError(f"parameter '{name}' must be <= {self.high:g}; got {value!r}")
+        return value
+
+    def describe(self) -> str:
+        extra = f" (one of {', '.join(map(str, self.choices))})" if self.choices else ""
+        return f"{self.default!r} [{self.unit}] {self.doc}{extra}"
+
+
+class Component:
+    """Common base: a named plugin object with declared parameters.
+
+    ``Cls(**overrides)`` checks every override against the declaration and sets
+    each parameter as an attribute (``self.cfl``) and in ``self.params``.
+    """
+
+    name: ClassVar[str] = ""
+    description: ClassVar[str] = ""
+    parameters: ClassVar[dict[str, Parameter]] = {}
+
+    def __init__(self, **overrides: Any) -> None:
+        unknown = sorted(set(overrides) - set(self.parameters))
+        if unknown:
+            known = ", ".join(sorted(self.parameters)) or "none"
+            raise ParameterError(
+                f"{self.name} has no parameter '{unknown[0]}' (known: {known})")
+        self.params: dict[str, Any] = {}
+        for key, spec in self.parameters.items():
+            value = spec.convert(f"{self.name}.{key}", overrides.get(key, spec.default))
+            self.params[key] = value
+            setattr(self, key, value)
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        for key in cls.parameters:
+            if not key.isidentifier() or callable(getattr(cls, key, None)):
+                raise TypeError(f"{cls.__name__}: parameter name '{key}' is not usable")
+
+    def __repr__(self) -> str:
+        args = ", ".join(f"{k}={v!r}" for k, v in self.params.items())
+        return f"{type(self).__name__}({args})"
+
+
+@dataclass
+class ParticleState:
+    """Fluid particles as structure of arrays.
+
+    ``data`` rows: x [m], y [m], u [m/s], v [m/s], rho [kg/m^3]; ``mass`` [kg/m] (2D).
+    """
+
+    data: np.ndarray
+    mass: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return self.mass.shape[0]
+
+    @property
+    def pos(self) -> np.ndarray:
+        return self.data[0:2]
+
+    @property
+    def vel(self) -> np.ndarray:
+        return self.data[2:4]
+
+    @property
+    def rho(self) -> np.ndarray:
+        return self.data[4]
+
+    @property
+    def volume(self) -> np.ndarray:
+        """V_i = m_i / rho_i [m^2]."""
+        return self.mass / self.data[4]
+
+    def copy(self) -> "ParticleState":
+        return ParticleState(self.data.copy(), self.mass.copy())
+
+
+@dataclass
+class ShiftResult:
+    """What a shifter returns for one call (one time step).
+
+    ``displacement`` is (2, N) [m] or None for "no shift". ``flagged`` marks the
+    particles the method worked on (for L-NIIPS: the linear-system set); the
+    runner's ``flagged_fraction`` is the share actually moved, the same for all.
+    """
+
+    displacement: np.ndarray | None = None
+    flagged: np.ndarray | None = None
+    iterations: int = 0
+    system_size: int = 0
+    residual: float = 0.0
+    extra: dict[str, float] = field(default_factory=dict)
+
+
+class ShiftContext:
+    """What a shifter sees besides the state: geometry, time step and core kernel sums.
+
+    The expensive quantities (free-surface mask, normals, lambda, grad C,
+    renormalisation matrices) are computed once per step, on first access.
+    """
+
+    def __init__(self, state: ParticleState, neighbors, *, h: float, dx: float,
+                 dt: float, t: float, step: int, c0: float, rho0: float, u_ref: float) -> None:
+        self.state, self.neighbors = state, neighbors
+        self.h, self.dx, self.dt, self.t, self.step = h, dx, dt, t, step
+        self.c0, self.rho0, self.u_ref = c0, rho0, u_ref
+        self._surface: dict = {}
+
+    def surface(self, method: str = "marrone"):
+        """:class:`shiftbench.sph.surface.SurfaceInfo` at the current positions.
+
+        ``method`` is ``"marrone"`` (lambda + scan region) or ``"lambda"`` (lambda only).
+        """
+        if method not in self._surface:
+            from shiftbench.sph.surface import detect_surface
+            self._surface[method] = detect_surface(self.state, self.neighbors, self.h, method)
+        return self._surface[method]
+
+
+class Shifter(Component):
+    """A particle-shifting method. The defaults mean "no shift" (physics.md 5.4).
+
+    Override :meth:`shift`; it is called once per time step after the full RK4
+    step, on positions only. Return a :class:`ShiftResult`.
+    """
+
+    def setup(self, case: "Case", solver: "Solver") -> None:
+        """Called once per run before the first step (allocate work arrays here)."""
+
+    def shift(self, state: ParticleState, ctx: ShiftContext) -> ShiftResult:
+        return ShiftResult()
+
+
+class Case(Component):
+    """A test case: initial state, body force, exact solution and metrics.
+
+    Must declare float parameters ``dx`` [m] and ``t_end`` [s] and provide the
+    attributes ``h`` [m], ``c0`` [m/s], ``rho0`` [kg/m^3] and ``U`` [m/s] (reference velocity).
+    """
+
+    #: instants [s] sampled exactly when inside the run (besides every sample_dt)
+    sample_instants: ClassVar[tuple[float, ...]] = ()
+    h: float
+    c0: float
+    rho0: float
+    U: float
+
+    def check(self) -> None:
+        """Raise ParameterError if the parameters cannot make a valid case."""
+
+    def build(self, eos) -> ParticleState:
+        """The initial particles; ``eos`` is the solver's equation of state."""
+        raise NotImplementedError
+
+    def body_force(self, pos: np.ndarray) -> np.ndarray:
+        """Acceleration [m/s^2] at positions pos (2, N); default none."""
+        return np.zeros_like(pos)
+
+    def measure(self, state: ParticleState, t: float) -> dict[str, float]:
+        """Metrics of the state at time t, one table row's worth."""
+        return {}
+
+    def warmup_copy(self) -> "Case":
+        """A tiny instance of this case used to compile numba code before timing."""
+        return self
+
+
+class Solver(Component):
+    """A time integrator. The runner calls :meth:`setup`, then :meth:`step` per step."""
+
+    def equation_of_state(self, case: Case):
+        """Object with pressure(rho), density(p), energy(rho) (vectorised) for case.build."""
+        raise NotImplementedError
+
+    def setup(self, case: Case, state: ParticleState) -> None:
+        raise NotImplementedError
+
+    def time_step(self) -> float:
+        raise NotImplementedError
+
+    def step(self, state: ParticleState, dt: float) -> None:
+        raise NotImplementedError
+
+    def neighbors(self, state: ParticleState):
+        """A neighbour list valid at the current positions."""
+        raise NotImplementedError
+
+    def rhs_evaluations(self) -> int:
+        """Right-hand-side evaluations per step (for pair-interaction counts)."""
+        return 1
+

@@ -1,0 +1,78 @@
+"""Wendland C2 kernel in 2D with support radius 2h (physics.md 1.1-1.2).
+
+    W(r)   = alpha_D t^4 (1 + 2q),  t = 1 - q/2,  q = r/h,  alpha_D = 7 / (4 pi h^2)
+    W'(r)  = -(5 alpha_D / h) q t^3
+    W''(r) =  (5 alpha_D / h^2) t^2 (2q - 1)
+
+Wendland, Adv. Comput. Math. 4 (1995) 389. All functions are numba-compiled
+scalars meant to be inlined into pair loops; r in m, h in m.
+"""
+import math
+
+from numba import njit
+
+SUPPORT = 2.0  #: support radius in units of h
+
+
+@njit(cache=True, inline="always")
+def alpha_d(h):
+    return 7.0 / (4.0 * math.pi * h * h)
+
+
+@njit(cache=True, inline="always")
+def w(r, h):
+    """W(r) [1/m^2]."""
+    q = r / h
+    if q >= 2.0:
+        return 0.0
+    t = 1.0 - 0.5 * q
+    t2 = t * t
+    return alpha_d(h) * t2 * t2 * (1.0 + 2.0 * q)
+
+
+@njit(cache=True, inline="always")
+def dw(r, h):
+    """dW/dr [1/m^3]."""
+    q = r / h
+    if q >= 2.0:
+        return 0.0
+    t = 1.0 - 0.5 * q
+    return -5.0 * alpha_d(h) / h * q * t * t * t
+
+
+@njit(cache=True, inline="always")
+def d2w(r, h):
+    """d^2W/dr^2 [1/m^4]."""
+    q = r / h
+    if q >= 2.0:
+        return 0.0
+    t = 1.0 - 0.5 * q
+    return 5.0 * alpha_d(h) / (h * h) * t * t * (2.0 * q - 1.0)
+
+
+@njit(cache=True, inline="always")
+def dw_over_r(r, h):
+    """W'(r)/r [1/m^4], finite at r = 0: grad_i W_ij = dw_over_r * (x_i - x_j)."""
+    q = r / h
+    if q >= 2.0:
+        return 0.0
+    t = 1.0 - 0.5 * q
+    return -5.0 * alpha_d(h) / (h * h) * t * t * t
+
+
+@njit(cache=True, inline="always")
+def hessian(rx, ry, h):
+    """Hessian of W(|x_i - x_j|) w.r.t. x_i, (x_i - x_j) = (rx, ry): returns (H_xx, H_xy, H_yy).
+
+    H = W'' e e^T + (W'/r)(I - e e^T), with H(0) = W''(0) I (physics.md 1.2).
+    """
+    r = math.sqrt(rx * rx + ry * ry)
+    if r / h >= 2.0:
+        return 0.0, 0.0, 0.0
+    a = d2w(r, h)
+    b = dw_over_r(r, h)
+    if r == 0.0:
+        return a, 0.0, a
+    ex = rx / r
+    ey = ry / r
+    return a * ex * ex + b * ey * ey, (a - b) * ex * ey, a * ey * ey + b * ex * ex

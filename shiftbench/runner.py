@@ -1,0 +1,266 @@
+"""One benchmark run: build the case, warm up numba untimed, march in time, sample, time.
+
+Timing (architecture.md principle 5): ``wall_s``/``cpu_s`` cover the time steps
+(solver + shifting) and nothing else; ``shift_wall_s`` is the shifting part
+(free-surface detection included, since only shifters ask for it); numba
+compilation happens in a warm-up on a tiny copy of the case and is reported as
+``compile_s``; sampling (metrics, diagnostics) is timed apart as ``sample_s``.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import platform
+import subprocess
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import shiftbench
+from shiftbench.api import ParameterError, ShiftContext
+
+#: a sample instant counts as reached when closer than this fraction of a step
+_REACHED = 1e-6
+
+
+@dataclass
+class RunSpec:
+    """Everything that defines one run; ``params`` maps component -> {parameter: value}."""
+
+    case: str
+    shifter: str
+    solver: str = "wcsph"
+    case_params: dict[str, Any] = field(default_factory=dict)
+    solver_params: dict[str, Any] = field(default_factory=dict)
+    shifter_params: dict[str, Any] = field(default_factory=dict)
+    repeat: int = 0
+    sample_dt: float = 0.05
+
+    def config_hash(self) -> str:
+        """Hash of the configuration (repeat index excluded)."""
+        key = json.dumps([self.case, self.shifter, self.solver, self.case_params,
+                          self.solver_params, self.shifter_params, self.sample_dt],
+                         sort_keys=True, default=str)
+        return hashlib.sha1(key.encode()).hexdigest()[:8]
+
+    def run_id(self, dx: float) -> str:
+        return f"{self.case}.{self.shifter}.dx{dx:g}.{self.config_hash()}.r{self.repeat}"
+
+
+def versions() -> dict[str, str]:
+    import numba
+    import pandas
+    import scipy
+    return {"shiftbench": shiftbench.__version__, "python": platform.python_version(),
+            "numpy": np.__version__, "numba": numba.__version__, "scipy": scipy.__version__,
+            "pandas": pandas.__version__}
+
+
+def git_sha() -> str:
+    here = Path(__file__).resolve().parent
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True,
+                             text=True, timeout=5)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=here,
+                               capture_output=True, text=True, timeout=5).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    sha = out.stdout.strip()
+    return (sha + ("-dirty" if dirty else "")) if out.returncode == 0 and sha else "unknown"
+
+
+def sample_times(t_end: float, sample_dt: float, instants) -> np.ndarray:
+    """0, every sample_dt, the case's instants inside the run, and t_end (sorted, unique)."""
+    n = int(math.floor(t_end / sample_dt + 1e-9))
+    regular = np.arange(n + 1) * sample_dt
+    extra = [t for t in instants if 0.0 < t < t_end]
+    times = np.unique(np.round(np.concatenate([regular, extra, [t_end]]), 12))
+    return times[times <= t_end]
+
+
+class Simulation:
+    """Case + solver + shifter on one particle state; advance() is one timed step."""
+
+    def __init__(self, case, solver, shifter) -> None:
+        self.case, self.solver, self.shifter = case, solver, shifter
+        self.state = case.build(solver.equation_of_state(case))
+        solver.setup(case, self.state)
+        shifter.setup(case, solver)
+        self.dt = solver.time_step()
+        self.t, self.step = 0.0, 0
+        self.wall_s = self.cpu_s = self.shift_wall_s = 0.0
+        self.last = None            # last ShiftResult
+        self.moved_fraction = 0.0   # share of particles moved in the last step
+        self.max_shift = 0.0        # max |dr| of the last step [m]
+        self.moved_sum = 0.0        # sum of moved fractions since the last sample
+        self.steps_since_sample = 0
+
+    def advance(self, dt: float) -> None:
+        state = self.state
+        w0, c0 = time.perf_counter(), time.process_time()
+        self.solver.step(state, dt)
+        self.t += dt
+        self.step += 1
+        w1 = time.perf_counter()
+        ctx = ShiftContext(state, self.solver.neighbors(state), h=self.case.h, dx=self.case.dx,
+                           dt=dt, t=self.t, step=self.step, c0=self.case.c0,
+                           rho0=self.case.rho0, u_ref=self.case.U)
+        res = self.shifter.shift(state, ctx)
+        moved, max_shift = 0, 0.0
+        if res.displacement is not None:
+            dr = res.displacement
+            if dr.shape != state.pos.shape:
+                raise ValueError(f"shifter {self.shifter.name} returned displacement of shape "
+                                 f"{dr.shape}, expected {state.pos.shape}")
+            mag2 = dr[0] * dr[0] + dr[1] * dr[1]
+            moved = int(np.count_nonzero(mag2))
+            max_shift = math.sqrt(float(mag2.max())) if mag2.size else 0.0
+            state.data[0:2] += dr
+        w2 = time.perf_counter()
+        self.wall_s += w2 - w0
+        self.shift_wall_s += w2 - w1
+        self.cpu_s += time.process_time() - c0
+        self.last = res
+        self.moved_fraction = moved / state.n
+        self.max_shift = max_shift
+        self.moved_sum += self.moved_fraction
+        self.steps_since_sample += 1
+
+    def advance_to(self, target: float, on_step=None) -> None:
+        """Step until t = target [s] exactly (the last step is shortened to land on it)."""
+        while target - self.t > _REACHED * self.dt:
+            t_before = self.t
+            self.advance(min(self.dt, target - self.t))
+            if on_step is not None:
+                on_step(self.t - t_before)
+        self.t = float(target)  # snap away round-off so sample times are exact
+
+    def diagnostics(self) -> dict[str, float]:
+        """Shifter and distribution diagnostics at the current step (a table row's part)."""
+        state, h = self.state, self.case.h
+        nl = self.solver.neighbors(state)
+        surface = ShiftContext(state, nl, h=h, dx=self.case.dx, dt=self.dt, t=self.t,
+                               step=self.step, c0=self.case.c0, rho0=self.case.rho0,
+                               u_ref=self.case.U).surface()
+        hg = h * np.hypot(surface.gradc[0], surface.gradc[1])
+        not_fs = ~surface.free_surface
+        deep = not_fs & ~surface.near
+        res = self.last
+        row = {
+            "flagged_fraction": self.moved_fraction,
+            "flagged_fraction_mean": self.moved_sum / max(self.steps_since_sample, 1),
+            "max_shift_over_dx": self.max_shift / self.case.dx,
+            # over non-free-surface particles (the NIIPS active set) and over those deeper than 2h
+            "linf_h_gradc": _max(hg[not_fs]),
+            "linf_h_gradc_interior": _max(hg[deep]),
+            "mean_h_gradc_interior": float(hg[deep].mean()) if deep.any() else float("nan"),
+            "free_surface_fraction": float(surface.free_surface.mean()),
+            "shift_iterations": res.iterations if res else 0,
+            "system_size": res.system_size if res else 0,
+            "residual": res.residual if res else 0.0,
+        }
+        if res:
+            row.update({f"shift_{k}": float(v) for k, v in res.extra.items()})
+        self.moved_sum, self.steps_since_sample = 0.0, 0
+        return row
+
+    def finite(self) -> bool:
+        return bool(np.isfinite(self.state.data).all())
+
+
+def _max(values: np.ndarray) -> float:
+    return float(values.max()) if values.size else float("nan")
+
+
+def build_components(registry, spec: RunSpec):
+    """Instantiate and check (case, solver, shifter); raises ParameterError on bad input."""
+    case = registry.get("cases", spec.case)(**spec.case_params)
+    case.check()
+    solver = registry.get("solvers", spec.solver)(**spec.solver_params)
+    shifter = registry.get("shifters", spec.shifter)(**spec.shifter_params)
+    return case, solver, shifter
+
+
+def warm_up(case, solver, shifter, steps: int = 3) -> float:
+    """Run a few steps (and one sample) on a tiny copy so numba compiles; returns seconds."""
+    t0 = time.perf_counter()
+    tiny = case.warmup_copy()
+    sim = Simulation(tiny, type(solver)(**solver.params), type(shifter)(**shifter.params))
+    for _ in range(steps):
+        sim.advance(sim.dt)
+    tiny.measure(sim.state, sim.t)
+    sim.diagnostics()
+    return time.perf_counter() - t0
+
+
+def execute(registry, spec: RunSpec, threads: int, progress: bool = False):
+    """Run one spec; returns (list of timeseries rows, summary row)."""
+    import numba
+
+    numba.set_num_threads(threads)
+    case, solver, shifter = build_components(registry, spec)
+    compile_s = warm_up(case, solver, shifter)
+
+    sim = Simulation(case, solver, shifter)
+    run_id = spec.run_id(case.dx)
+    ident = {"run_id": run_id, "case": spec.case, "shifter": spec.shifter,
+             "solver": spec.solver, "dx": case.dx, "repeat": spec.repeat}
+    targets = sample_times(case.t_end, spec.sample_dt, case.sample_instants)
+    rows: list[dict] = []
+    sample_s = 0.0
+    status, reason = "completed", ""
+
+    def sample() -> None:
+        nonlocal sample_s
+        s0 = time.perf_counter()
+        rows.append({**ident, "step": sim.step, "t": sim.t, **case.measure(sim.state, sim.t),
+                     **sim.diagnostics()})
+        sample_s += time.perf_counter() - s0
+
+    bar = _progress_bar(case.t_end, f"{spec.shifter} dx={case.dx:g}") if progress else None
+    try:
+        sample()
+        for target in targets[1:]:
+            sim.advance_to(target, bar.update if bar is not None else None)
+            if not sim.finite():
+                status, reason = "diverged", f"non-finite particle data at t = {sim.t:g} s"
+                break
+            sample()
+            if bar is not None and sim.wall_s > 0:
+                bar.set_postfix_str(f"{sim.step / sim.wall_s:.0f} steps/s", refresh=False)
+    finally:
+        if bar is not None:
+            bar.close()
+
+    n = sim.state.n
+    summary = {
+        **ident, "n_particles": n, "n_steps": sim.step, "t_end": case.t_end, "t_reached": sim.t,
+        "status": status, "reason": reason, "dt": sim.dt,
+        "wall_s": sim.wall_s, "cpu_s": sim.cpu_s, "compile_s": compile_s,
+        "shift_wall_s": sim.shift_wall_s, "sample_s": sample_s,
+        "particle_steps_per_s": n * sim.step / sim.wall_s if sim.wall_s > 0 else float("nan"),
+        "mean_neighbors": solver.nlist.n_pairs / n if hasattr(solver, "nlist") else float("nan"),
+        "neighbor_builds": getattr(getattr(solver, "nlist", None), "builds", 0),
+        "threads": threads, "git_sha": git_sha(), "machine": platform.machine(),
+        "cpu_count": os.cpu_count(),
+        "params": json.dumps({"case": case.params, "solver": solver.params,
+                              "shifter": shifter.params, "sample_dt": spec.sample_dt}),
+        **{f"version_{k}": v for k, v in versions().items()},
+    }
+    return rows, summary
+
+
+def _progress_bar(total: float, desc: str):
+    from tqdm import tqdm
+    return tqdm(total=total, desc=desc, unit="s(sim)", unit_scale=False, leave=False,
+                bar_format="{desc}: {percentage:3.0f}%|{bar}| t={n:.3f}/{total:g} s "
+                           "[{elapsed}<{remaining}{postfix}]")
+
+
+__all__ = ["RunSpec", "Simulation", "execute", "build_components", "warm_up", "sample_times",
+           "versions", "git_sha", "ParameterError"]

@@ -1,0 +1,1 @@
+"""Weakly-compressible SPH core: kernel sums, free-surface detection, the WCSPH solver."""

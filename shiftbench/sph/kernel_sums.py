@@ -1,0 +1,93 @@
+"""Kernel-sum quantities shared by the solver and every shifter (physics.md 1.3, 4.1).
+
+    C_i      = sum_j V_j W_ij                        (self term included)
+    grad C_i = sum_{j != i} V_j grad_i W_ij
+    M_i      = sum_j V_j grad_i W_ij (x) (x_j - x_i)  (renormalisation matrix, Randles & Libersky 1996)
+    L_i      = M_i^{-1};  lambda_i = smallest eigenvalue of M_i (Marrone et al., JCP 229, 2010)
+"""
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from shiftbench import kernels
+
+#: below this lambda M_i is not inverted and L_i = I (isolated / splashed particles, physics.md 5.1)
+LAMBDA_INVERTIBLE = 0.1
+
+
+@njit(cache=True, inline="always")
+def sym2_min_eig(a, b, d):
+    """Smallest eigenvalue of [[a, b], [b, d]]."""
+    return 0.5 * (a + d) - math.sqrt(0.25 * (a - d) * (a - d) + b * b)
+
+
+@njit(cache=True, inline="always")
+def renormalisation_inverse(mxx, mxy, myy):
+    """(L_xx, L_xy, L_yy, lambda) from the symmetric matrix M (physics.md 5.1 fallback L = I)."""
+    lam = sym2_min_eig(mxx, mxy, myy)
+    det = mxx * myy - mxy * mxy
+    if lam < LAMBDA_INVERTIBLE or det <= 0.0:
+        return 1.0, 0.0, 1.0, lam
+    return myy / det, -mxy / det, mxx / det, lam
+
+
+@njit(cache=True, parallel=True)
+def concentration_sums(x, y, vol, ptr, idx, h, c, gradc, lmat, lam):
+    """Fill C (N), grad C (2, N), L (3, N: xx, xy, yy) and lambda (N) in one neighbour sweep."""
+    n = x.shape[0]
+    w0 = kernels.w(0.0, h)
+    for i in prange(n):
+        ci = vol[i] * w0
+        gx = 0.0
+        gy = 0.0
+        mxx = 0.0
+        mxy = 0.0
+        myy = 0.0
+        for k in range(ptr[i], ptr[i + 1]):
+            j = idx[k]
+            rx = x[i] - x[j]
+            ry = y[i] - y[j]
+            r = math.sqrt(rx * rx + ry * ry)
+            ci += vol[j] * kernels.w(r, h)
+            f = vol[j] * kernels.dw_over_r(r, h)  # grad_i W_ij V_j = f * (rx, ry)
+            gx += f * rx
+            gy += f * ry
+            mxx -= f * rx * rx
+            mxy -= f * rx * ry
+            myy -= f * ry * ry
+        c[i] = ci
+        gradc[0, i] = gx
+        gradc[1, i] = gy
+        lxx, lxy, lyy, lam[i] = renormalisation_inverse(mxx, mxy, myy)
+        lmat[0, i] = lxx
+        lmat[1, i] = lxy
+        lmat[2, i] = lyy
+
+
+@njit(cache=True, parallel=True)
+def grad_concentration(x, y, vol, ptr, idx, h, gradc):
+    """grad C (2, N) only: the inner loop of the iterative shifters."""
+    n = x.shape[0]
+    for i in prange(n):
+        gx = 0.0
+        gy = 0.0
+        for k in range(ptr[i], ptr[i + 1]):
+            j = idx[k]
+            rx = x[i] - x[j]
+            ry = y[i] - y[j]
+            f = vol[j] * kernels.dw_over_r(math.sqrt(rx * rx + ry * ry), h)
+            gx += f * rx
+            gy += f * ry
+        gradc[0, i] = gx
+        gradc[1, i] = gy
+
+
+def kernel_sums(state, neighbors, h):
+    """(C, grad C, L, lambda) at the current positions, see module docstring."""
+    n = state.n
+    c, lam = np.empty(n), np.empty(n)
+    gradc, lmat = np.empty((2, n)), np.empty((3, n))
+    concentration_sums(state.data[0], state.data[1], state.volume, neighbors.ptr,
+                       neighbors.idx, h, c, gradc, lmat, lam)
+    return c, gradc, lmat, lam

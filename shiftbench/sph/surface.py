@@ -1,0 +1,117 @@
+"""Free-surface detection and normals (physics.md 4.1-4.2).
+
+``marrone``: Marrone et al., "Fast free-surface detection and level-set function
+definition in SPH solvers", JCP 229 (2010) 3652. lambda <= 0.2 is surface,
+lambda > 0.75 interior, in between the "umbrella" scan region around
+T_i = x_i + h n_i decides. ``lambda``: the cheaper lambda-only rule,
+surface iff lambda < 0.55.
+Normals: n_i = -L_i grad C_i / |L_i grad C_i| (outward unit vector).
+"""
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit, prange
+
+from shiftbench.sph.kernel_sums import kernel_sums
+
+METHODS = ("marrone", "lambda")
+LAMBDA_SURFACE = 0.2      # Marrone: surely free surface at or below
+LAMBDA_INTERIOR = 0.75    # Marrone: surely interior above
+LAMBDA_ONLY_SURFACE = 0.55  # lambda-only rule threshold
+
+
+@dataclass
+class SurfaceInfo:
+    """Kernel sums and the free-surface classification at one instant."""
+
+    free_surface: np.ndarray  #: bool (N,)
+    normal: np.ndarray        #: (2, N) outward unit normal (zero where undefined)
+    lam: np.ndarray           #: (N,) smallest eigenvalue of the renormalisation matrix
+    c: np.ndarray             #: (N,) concentration C_i
+    gradc: np.ndarray         #: (2, N) grad C_i [1/m]
+    lmat: np.ndarray          #: (3, N) L_i = M_i^{-1} as (xx, xy, yy)
+    near: np.ndarray          #: bool (N,) not free-surface, but within 2h of a free-surface particle
+
+
+@njit(cache=True, parallel=True)
+def normals(gradc, lmat, out):
+    n = gradc.shape[1]
+    for i in prange(n):
+        nx = -(lmat[0, i] * gradc[0, i] + lmat[1, i] * gradc[1, i])
+        ny = -(lmat[1, i] * gradc[0, i] + lmat[2, i] * gradc[1, i])
+        norm = math.sqrt(nx * nx + ny * ny)
+        if norm > 0.0:
+            out[0, i] = nx / norm
+            out[1, i] = ny / norm
+        else:
+            out[0, i] = 0.0
+            out[1, i] = 0.0
+
+
+@njit(cache=True, parallel=True)
+def marrone_scan(x, y, ptr, idx, h, lam, normal, out):
+    """Marrone's lambda pre-filter plus umbrella scan; writes the bool mask ``out``."""
+    n = x.shape[0]
+    support2 = 4.0 * h * h
+    for i in prange(n):
+        if lam[i] <= LAMBDA_SURFACE:
+            out[i] = True
+            continue
+        if lam[i] > LAMBDA_INTERIOR:
+            out[i] = False
+            continue
+        nx, ny = normal[0, i], normal[1, i]
+        tx, ty = -ny, nx
+        px = x[i] + h * nx
+        py = y[i] + h * ny
+        surface = True
+        for k in range(ptr[i], ptr[i + 1]):
+            j = idx[k]
+            rx = x[j] - x[i]
+            ry = y[j] - y[i]
+            r2 = rx * rx + ry * ry
+            if r2 >= support2:
+                continue
+            ax = x[j] - px
+            ay = y[j] - py
+            if r2 >= 2.0 * h * h:  # r_ij >= sqrt(2) h: disc of radius h around T_i
+                inside = ax * ax + ay * ay < h * h
+            else:  # closer neighbours: the rotated square |n.a| + |tau.a| < h
+                inside = abs(nx * ax + ny * ay) + abs(tx * ax + ty * ay) < h
+            if inside:
+                surface = False
+                break
+        out[i] = surface
+
+
+@njit(cache=True, parallel=True)
+def near_surface(x, y, ptr, idx, h, free_surface, out):
+    """out[i] = i is not free-surface but has a free-surface particle within 2h."""
+    support2 = 4.0 * h * h
+    for i in prange(x.shape[0]):
+        hit = False
+        if not free_surface[i]:
+            for k in range(ptr[i], ptr[i + 1]):
+                j = idx[k]
+                if free_surface[j] and (x[i] - x[j]) ** 2 + (y[i] - y[j]) ** 2 < support2:
+                    hit = True
+                    break
+        out[i] = hit
+
+
+def detect_surface(state, neighbors, h, method="marrone") -> SurfaceInfo:
+    """Classify particles at the current positions; see module docstring."""
+    if method not in METHODS:
+        raise ValueError(f"unknown free-surface method '{method}' (known: {', '.join(METHODS)})")
+    c, gradc, lmat, lam = kernel_sums(state, neighbors, h)
+    normal = np.empty_like(gradc)
+    normals(gradc, lmat, normal)
+    if method == "marrone":
+        fs = np.empty(state.n, np.bool_)
+        marrone_scan(state.data[0], state.data[1], neighbors.ptr, neighbors.idx, h, lam, normal, fs)
+    else:
+        fs = lam < LAMBDA_ONLY_SURFACE
+    near = np.empty(state.n, np.bool_)
+    near_surface(state.data[0], state.data[1], neighbors.ptr, neighbors.idx, h, fs, near)
+    return SurfaceInfo(fs, normal, lam, c, gradc, lmat, near)

@@ -1,0 +1,203 @@
+"""The delta-SPH weakly-compressible solver (physics.md 5).
+
+Continuity with the density diffusion of Antuono et al., CPC 183 (2012) 2570
+(renormalised gradients), momentum with the delta-SPH artificial viscosity
+alpha h c0 (Antuono et al. 2010), linear or Tait equation of state, classical
+RK4 with dt = CFL h / c0. Hot loops are numba; a step allocates only the
+body-force array.
+"""
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from shiftbench import hookimpl, kernels
+from shiftbench.api import Parameter, Solver
+from shiftbench.neighbors import NeighborList
+from shiftbench.sph.kernel_sums import renormalisation_inverse
+
+
+@njit(cache=True, inline="always")
+def pressure(rho, rho0, c0, tait):
+    """p [Pa]: linear c0^2 (rho - rho0), or Tait with gamma = 7."""
+    if tait:
+        return rho0 * c0 * c0 / 7.0 * ((rho / rho0) ** 7 - 1.0)
+    return c0 * c0 * (rho - rho0)
+
+
+@njit(cache=True, parallel=True, error_model="numpy")
+def _pressure_and_density_gradient(data, mass, ptr, idx, h, c0, rho0, tait, p, grho):
+    """p_i and <grad rho>_i^L = L_i sum_j (rho_j - rho_i) grad_i W_ij V_j (physics.md 5.1)."""
+    x, y, rho = data[0], data[1], data[4]
+    for i in prange(x.shape[0]):
+        p[i] = pressure(rho[i], rho0, c0, tait)
+        gx = 0.0
+        gy = 0.0
+        mxx = 0.0
+        mxy = 0.0
+        myy = 0.0
+        for k in range(ptr[i], ptr[i + 1]):
+            j = idx[k]
+            rx = x[i] - x[j]
+            ry = y[i] - y[j]
+            f = mass[j] / rho[j] * kernels.dw_over_r(math.sqrt(rx * rx + ry * ry), h)
+            d = rho[j] - rho[i]
+            gx += d * f * rx
+            gy += d * f * ry
+            mxx -= f * rx * rx
+            mxy -= f * rx * ry
+            myy -= f * ry * ry
+        lxx, lxy, lyy, lam = renormalisation_inverse(mxx, mxy, myy)
+        grho[0, i] = lxx * gx + lxy * gy
+        grho[1, i] = lxy * gx + lyy * gy
+
+
+@njit(cache=True, parallel=True, error_model="numpy")
+def _rates(data, mass, ptr, idx, h, c0, rho0, alpha, delta, approaching_only, p, grho, out):
+    """Time derivatives of (x, y, u, v, rho) without the body force, into out (5, N)."""
+    x, y, u, v, rho = data[0], data[1], data[2], data[3], data[4]
+    visc = alpha * h * c0 * rho0
+    diff = delta * h * c0
+    eps = 1e-12 * h * h
+    for i in prange(x.shape[0]):
+        div = 0.0
+        dif = 0.0
+        ax = 0.0
+        ay = 0.0
+        for k in range(ptr[i], ptr[i + 1]):
+            j = idx[k]
+            rx = x[i] - x[j]
+            ry = y[i] - y[j]
+            r2 = rx * rx + ry * ry
+            if r2 < eps:
+                continue
+            f = mass[j] / rho[j] * kernels.dw_over_r(math.sqrt(r2), h)  # V_j grad_i W_ij = f (rx, ry)
+            if f == 0.0:
+                continue
+            uji = u[j] - u[i]
+            vji = v[j] - v[i]
+            div += f * (uji * rx + vji * ry)
+            # psi_ij = 2 (rho_j - rho_i) (x_j - x_i) / r^2 - (<grad rho>_i + <grad rho>_j)
+            drho_ji = 2.0 * (rho[j] - rho[i]) / r2
+            psix = -drho_ji * rx - (grho[0, i] + grho[0, j])
+            psiy = -drho_ji * ry - (grho[1, i] + grho[1, j])
+            dif += f * (psix * rx + psiy * ry)
+            # pi_ij = (u_j - u_i).(x_j - x_i) / r^2; Monaghan keeps approaching pairs only
+            pij = -(uji * rx + vji * ry) / r2
+            if approaching_only and pij > 0.0:
+                pij = 0.0
+            s = (visc * pij - (p[i] + p[j])) / rho[i] * f
+            ax += s * rx
+            ay += s * ry
+        out[0, i] = u[i]
+        out[1, i] = v[i]
+        out[2, i] = ax
+        out[3, i] = ay
+        out[4, i] = -rho[i] * div + diff * dif
+
+
+@njit(cache=True, parallel=True)
+def _axpy(out, y0, k, a):
+    """out = y0 + a k for (5, N) arrays."""
+    for i in prange(y0.shape[1]):
+        for r in range(y0.shape[0]):
+            out[r, i] = y0[r, i] + a * k[r, i]
+
+
+class EquationOfState:
+    """Barotropic EOS p(rho) with its inverse and the specific internal energy
+    e(rho) satisfying de/drho = p/rho^2 (physics.md 6.3). Vectorised numpy."""
+
+    def __init__(self, kind: str, c0: float, rho0: float) -> None:
+        self.kind, self.c0, self.rho0 = kind, c0, rho0
+
+    def pressure(self, rho):
+        if self.kind == "tait":
+            return self.rho0 * self.c0 ** 2 / 7.0 * ((rho / self.rho0) ** 7 - 1.0)
+        return self.c0 ** 2 * (rho - self.rho0)
+
+    def density(self, p):
+        if self.kind == "tait":
+            return self.rho0 * (1.0 + 7.0 * p / (self.rho0 * self.c0 ** 2)) ** (1.0 / 7.0)
+        return self.rho0 + p / self.c0 ** 2
+
+    def energy(self, rho):
+        """e(rho) [J/kg], zero at rho0."""
+        r = rho / self.rho0
+        if self.kind == "tait":
+            return self.c0 ** 2 / 7.0 * ((r ** 6 - 1.0) / 6.0 + 1.0 / r - 1.0)
+        return self.c0 ** 2 * (np.log(r) + 1.0 / r - 1.0)
+
+
+class WCSPH(Solver):
+    """delta-SPH: continuity + density diffusion, momentum + artificial viscosity, RK4 (physics.md 5)."""
+
+    name = "wcsph"
+    description = "delta-SPH WCSPH (Antuono 2010/2012): density diffusion, alpha h c0 viscosity, RK4"
+    parameters = {
+        "cfl": Parameter(1.0, "-", "Courant number, dt = cfl h / c0 (RK4 stable to about 2.5)",
+                         low=0.0, low_open=True, high=2.5),
+        "alpha": Parameter(0.015, "-", "artificial viscosity coefficient (Table I)", low=0.0),
+        "delta": Parameter(0.1, "-", "density-diffusion coefficient (Antuono 2012)", low=0.0),
+        "eos": Parameter("linear", "-", "equation of state", choices=("linear", "tait")),
+        "viscosity": Parameter("delta_sph", "-",
+                               "viscous term on all pairs (delta_sph) or approaching pairs only (monaghan)",
+                               choices=("delta_sph", "monaghan")),
+        "skin": Parameter(0.3, "dx", "Verlet skin of the neighbour list", low=0.0),
+    }
+
+    def equation_of_state(self, case) -> EquationOfState:
+        return EquationOfState(self.eos, case.c0, case.rho0)
+
+    def setup(self, case, state) -> None:
+        self.h, self.c0, self.rho0, self.dx = case.h, case.c0, case.rho0, case.dx
+        self.case = case
+        n = state.n
+        self.nlist = NeighborList(kernels.SUPPORT * self.h, self.skin * self.dx)
+        self._y0 = np.empty_like(state.data)
+        self._ys = np.empty_like(state.data)
+        self._acc = np.empty_like(state.data)
+        self._k = np.empty_like(state.data)
+        self._p = np.empty(n)
+        self._grho = np.empty((2, n))
+
+    def time_step(self) -> float:
+        return self.cfl * self.h / self.c0
+
+    def rhs_evaluations(self) -> int:
+        return 4
+
+    def neighbors(self, state):
+        return self.nlist.update(state.pos)
+
+    def rates(self, data, mass, out) -> np.ndarray:
+        """d(x, y, u, v, rho)/dt at the state ``data`` (5, N), body force included."""
+        nl = self.nlist.update(data[0:2])
+        _pressure_and_density_gradient(data, mass, nl.ptr, nl.idx, self.h, self.c0, self.rho0,
+                                       self.eos == "tait", self._p, self._grho)
+        _rates(data, mass, nl.ptr, nl.idx, self.h, self.c0, self.rho0, self.alpha, self.delta,
+               self.viscosity == "monaghan", self._p, self._grho, out)
+        out[2:4] += self.case.body_force(data[0:2])
+        return out
+
+    def step(self, state, dt: float) -> None:
+        """One classical RK4 step of size dt [s], in place."""
+        y0, ys, acc, k = self._y0, self._ys, self._acc, self._k
+        y0[:] = state.data
+        self.rates(y0, state.mass, k)                 # k1
+        np.multiply(k, dt / 6.0, out=acc)
+        _axpy(ys, y0, k, 0.5 * dt)
+        self.rates(ys, state.mass, k)                 # k2
+        _axpy(acc, acc, k, dt / 3.0)
+        _axpy(ys, y0, k, 0.5 * dt)
+        self.rates(ys, state.mass, k)                 # k3
+        _axpy(acc, acc, k, dt / 3.0)
+        _axpy(ys, y0, k, dt)
+        self.rates(ys, state.mass, k)                 # k4
+        _axpy(acc, acc, k, dt / 6.0)
+        np.add(y0, acc, out=state.data)
+
+
+@hookimpl
+def shiftbench_register_solvers():
+    return [WCSPH]

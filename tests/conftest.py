@@ -1,0 +1,35 @@
+"""Shared fixtures: small particle sets and a registry of the installed plugins."""
+import numpy as np
+import pytest
+
+from shiftbench.api import ParticleState
+from shiftbench.neighbors import NeighborList
+from shiftbench.registry import load
+
+
+@pytest.fixture(scope="session")
+def registry():
+    return load()
+
+
+def lattice_state(pos, rho=1000.0, dx=1.0):
+    """Particles at rest at pos (2, N) with uniform density and volume dx^2."""
+    n = pos.shape[1]
+    data = np.zeros((5, n))
+    data[0:2] = pos
+    data[4] = rho
+    return ParticleState(data, np.full(n, rho * dx * dx))
+
+
+def square_patch(n_side, dx, jitter=0.0, seed=0):
+    """n_side x n_side lattice (2, N) centred at 0, optional Gaussian jitter (in units of dx)."""
+    s = (np.arange(n_side) - (n_side - 1) / 2) * dx
+    x, y = np.meshgrid(s, s)
+    pos = np.stack([x.ravel(), y.ravel()])
+    if jitter:
+        pos = pos + np.random.default_rng(seed).normal(0.0, jitter * dx, pos.shape)
+    return np.ascontiguousarray(pos)
+
+
+def neighbors_of(pos, h, skin=0.0):
+    return NeighborList(2.0 * h, skin).rebuild(pos)

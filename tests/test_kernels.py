@@ -1,0 +1,66 @@
+"""Wendland C2 kernel and the neighbour search (physics.md 1.1-1.2)."""
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import quad
+
+from shiftbench import kernels
+from shiftbench.neighbors import build_csr
+
+
+@pytest.mark.parametrize("h", [0.015, 0.075, 1.0])
+def test_normalised(h):
+    integral, _ = quad(lambda r: 2 * math.pi * r * kernels.w(r, h), 0, 2 * h, epsabs=1e-13)
+    assert integral == pytest.approx(1.0, abs=1e-10)
+
+
+def test_compact_support():
+    assert kernels.w(2.0, 1.0) == 0.0 and kernels.dw(2.5, 1.0) == 0.0 and kernels.w(1.999, 1.0) > 0
+
+
+@pytest.mark.parametrize("q", [0.05, 0.3, 0.5, 0.9, 1.3, 1.9])
+def test_derivatives_against_finite_differences(q):
+    h, eps = 0.7, 1e-6
+    r = q * h
+    fd1 = (kernels.w(r + eps, h) - kernels.w(r - eps, h)) / (2 * eps)
+    fd2 = (kernels.dw(r + eps, h) - kernels.dw(r - eps, h)) / (2 * eps)
+    assert kernels.dw(r, h) == pytest.approx(fd1, rel=1e-7, abs=1e-9)
+    assert kernels.d2w(r, h) == pytest.approx(fd2, rel=1e-7, abs=1e-9)
+    assert kernels.dw_over_r(r, h) == pytest.approx(kernels.dw(r, h) / r, rel=1e-12)
+
+
+@pytest.mark.parametrize("rx,ry", [(0.2, 0.1), (-0.5, 0.9), (1.1, -0.3), (0.0, 0.7)])
+def test_hessian_against_finite_differences(rx, ry):
+    h, eps = 0.8, 1e-6
+
+    def grad(px, py):
+        r = math.hypot(px, py)
+        f = kernels.dw_over_r(r, h)
+        return np.array([f * px, f * py])
+
+    hxx, hxy, hyy = kernels.hessian(rx, ry, h)
+    col_x = (grad(rx + eps, ry) - grad(rx - eps, ry)) / (2 * eps)
+    col_y = (grad(rx, ry + eps) - grad(rx, ry - eps)) / (2 * eps)
+    np.testing.assert_allclose([hxx, hxy], col_x, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose([hxy, hyy], col_y, rtol=1e-6, atol=1e-9)
+
+
+def test_hessian_at_zero_is_minus_beta():
+    h = 0.3
+    beta = 35 / (4 * math.pi * h ** 4)
+    hxx, hxy, hyy = kernels.hessian(0.0, 0.0, h)
+    assert hxx == pytest.approx(-beta) and hyy == pytest.approx(-beta) and hxy == 0.0
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_neighbour_search_equals_brute_force(seed):
+    rng = np.random.default_rng(seed)
+    n, radius = 700, 0.07
+    x, y = rng.random(n), rng.random(n) * 0.6
+    ptr, idx = build_csr(x, y, radius)
+    d2 = (x[:, None] - x[None]) ** 2 + (y[:, None] - y[None]) ** 2
+    np.fill_diagonal(d2, np.inf)
+    for i in range(n):
+        expected = np.flatnonzero(d2[i] < radius ** 2)
+        np.testing.assert_array_equal(np.sort(idx[ptr[i]:ptr[i + 1]]), expected)

@@ -1,0 +1,71 @@
+"""WCSPH solver physics on the oscillating droplet (issue 2 acceptance)."""
+import numpy as np
+import pytest
+
+from shiftbench.runner import RunSpec, Simulation, build_components
+
+T_QUARTER = 1.206836      # first maximum of the semi-major axis [s]
+T_PAPER = 15.687          # tU/R = 15.687 (3.25 periods)
+
+
+def simulation(registry, **case_params):
+    case, solver, shifter = build_components(
+        registry, RunSpec("oscillating_droplet", "no_shifting", case_params=case_params))
+    return Simulation(case, solver, shifter)
+
+
+def test_mass_and_momentum_conserved(registry):
+    """Masses never change and the pair forces are antisymmetric: with Omega = 0 the total
+    momentum stays at its initial value to round-off."""
+    sim = simulation(registry, dx=0.1, Omega=0.0)
+    m0 = sim.state.mass.copy()
+    p0 = sim.state.vel @ sim.state.mass
+    for _ in range(20):
+        sim.advance(sim.dt)
+    assert np.array_equal(sim.state.mass, m0)
+    assert sim.state.mass.sum() == m0.sum()
+    p = sim.state.vel @ sim.state.mass
+    scale = np.abs(sim.state.vel).max() * m0.sum()
+    assert np.all(np.abs(p - p0) < 1e-12 * scale)
+
+
+@pytest.mark.parametrize("dx,limit", [(0.05, 0.02), (0.025, 0.02)])
+def test_droplet_at_rest_stays_at_rest(registry, dx, limit):
+    """A0 = 0: the hydrostatic initial state must not start moving (max speed after 1 s
+    measured 0.014 m/s at dx = 0.05 and 0.011 m/s at 0.025, against U = 1 m/s; the outer
+    lattice layer relaxes by up to 0.46 dx / 0.33 dx meanwhile, printed, not asserted)."""
+    sim = simulation(registry, dx=dx, A0=0.0)
+    pos0 = sim.state.pos.copy()
+    sim.advance_to(1.0)
+    speed = np.hypot(*sim.state.vel)
+    drift = np.hypot(*(sim.state.pos - pos0)).max()
+    print(f"dx={dx}: max speed after 1 s = {speed.max():.4f} m/s, max drift {drift / dx:.3f} dx")
+    assert speed.max() < limit
+
+
+@pytest.fixture(scope="module")
+def droplet_runs(registry):
+    """Semi-axis errors at the first maximum and at t = 15.687 s for dx = 0.05 and 0.025."""
+    out = {}
+    for dx in (0.05, 0.025):
+        sim = simulation(registry, dx=dx, t_end=T_PAPER)
+        errors = []
+        for t in (T_QUARTER, T_PAPER):
+            sim.advance_to(t)
+            a, b, _, _ = sim.case.semi_axes(sim.state)
+            _, a_ex, b_ex = sim.case.exact(t)
+            errors.append((a / a_ex - 1.0, b / b_ex - 1.0))
+        out[dx] = errors
+        print(f"dx={dx}: a error at T/4 {errors[0][0]:+.4f}, at 15.687 s {errors[1][0]:+.4f}")
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("dx", [0.05, 0.025])
+def test_semi_major_axis_at_first_maximum(droplet_runs, dx):
+    assert abs(droplet_runs[dx][0][0]) < 0.015
+
+
+@pytest.mark.slow
+def test_axis_error_converges(droplet_runs):
+    assert abs(droplet_runs[0.025][1][0]) < abs(droplet_runs[0.05][1][0])
