@@ -52,11 +52,10 @@ def d2w(r, h):
 
 @njit(cache=True, inline="always")
 def dw_over_r(r, h):
-    """W'(r)/r [1/m^4], finite at r = 0: grad_i W_ij = dw_over_r * (x_i - x_j)."""
-    q = r / h
-    if q >= 2.0:
-        return 0.0
-    t = 1.0 - 0.5 * q
+    """W'(r)/r [1/m^4], finite at r = 0: grad_i W_ij = dw_over_r * (x_i - x_j).
+
+    Branch-free (t clipped at 0 beyond the support): it sits in every pair loop."""
+    t = max(1.0 - 0.5 * r / h, 0.0)
     return -5.0 * alpha_d(h) / (h * h) * t * t * t
 
 

@@ -25,12 +25,18 @@ def pressure(rho, rho0, c0, tait):
     return c0 * c0 * (rho - rho0)
 
 
-@njit(cache=True, parallel=True, error_model="numpy")
-def _pressure_and_density_gradient(data, mass, ptr, idx, h, c0, rho0, tait, p, grho):
-    """p_i and <grad rho>_i^L = L_i sum_j (rho_j - rho_i) grad_i W_ij V_j (physics.md 5.1)."""
+#: IEEE-safe fast-math subset: reciprocals, contraction, reassociation; NaN/Inf keep their meaning
+FAST = {"arcp", "contract", "reassoc", "nsz"}
+
+
+@njit(cache=True, parallel=True, fastmath=FAST, error_model="numpy")
+def _pressure_and_density_gradient(data, mass, ptr, idx, h, c0, rho0, tait, p, vol, grho):
+    """p_i, V_i = m_i/rho_i and <grad rho>_i^L = L_i sum_j (rho_j - rho_i) grad_i W_ij V_j
+    (physics.md 5.1)."""
     x, y, rho = data[0], data[1], data[4]
     for i in prange(x.shape[0]):
         p[i] = pressure(rho[i], rho0, c0, tait)
+        vol[i] = mass[i] / rho[i]
         gx = 0.0
         gy = 0.0
         mxx = 0.0
@@ -52,13 +58,12 @@ def _pressure_and_density_gradient(data, mass, ptr, idx, h, c0, rho0, tait, p, g
         grho[1, i] = lxy * gx + lyy * gy
 
 
-@njit(cache=True, parallel=True, error_model="numpy")
-def _rates(data, mass, ptr, idx, h, c0, rho0, alpha, delta, approaching_only, p, grho, out):
+@njit(cache=True, parallel=True, fastmath=FAST, error_model="numpy")
+def _rates(data, vol, ptr, idx, h, c0, rho0, alpha, delta, approaching_only, p, grho, out):
     """Time derivatives of (x, y, u, v, rho) without the body force, into out (5, N)."""
     x, y, u, v, rho = data[0], data[1], data[2], data[3], data[4]
     visc = alpha * h * c0 * rho0
     diff = delta * h * c0
-    eps = 1e-12 * h * h
     for i in prange(x.shape[0]):
         div = 0.0
         dif = 0.0
@@ -69,30 +74,29 @@ def _rates(data, mass, ptr, idx, h, c0, rho0, alpha, delta, approaching_only, p,
             rx = x[i] - x[j]
             ry = y[i] - y[j]
             r2 = rx * rx + ry * ry
-            if r2 < eps:
-                continue
-            f = mass[j] / rho[j] * kernels.dw_over_r(math.sqrt(r2), h)  # V_j grad_i W_ij = f (rx, ry)
-            if f == 0.0:
-                continue
+            # no branches here: listed pairs beyond 2h have f = 0; coincident particles
+            # (r = 0) give NaN, which the runner reports as a diverged run
+            f = vol[j] * kernels.dw_over_r(math.sqrt(r2), h)  # V_j grad_i W_ij = f (rx, ry)
+            inv_r2 = 1.0 / r2
             uji = u[j] - u[i]
             vji = v[j] - v[i]
             div += f * (uji * rx + vji * ry)
             # psi_ij = 2 (rho_j - rho_i) (x_j - x_i) / r^2 - (<grad rho>_i + <grad rho>_j)
-            drho_ji = 2.0 * (rho[j] - rho[i]) / r2
+            drho_ji = 2.0 * (rho[j] - rho[i]) * inv_r2
             psix = -drho_ji * rx - (grho[0, i] + grho[0, j])
             psiy = -drho_ji * ry - (grho[1, i] + grho[1, j])
             dif += f * (psix * rx + psiy * ry)
             # pi_ij = (u_j - u_i).(x_j - x_i) / r^2; Monaghan keeps approaching pairs only
-            pij = -(uji * rx + vji * ry) / r2
+            pij = -(uji * rx + vji * ry) * inv_r2
             if approaching_only and pij > 0.0:
                 pij = 0.0
-            s = (visc * pij - (p[i] + p[j])) / rho[i] * f
+            s = (visc * pij - (p[i] + p[j])) * f
             ax += s * rx
             ay += s * ry
         out[0, i] = u[i]
         out[1, i] = v[i]
-        out[2, i] = ax
-        out[3, i] = ay
+        out[2, i] = ax / rho[i]
+        out[3, i] = ay / rho[i]
         out[4, i] = -rho[i] * div + diff * dif
 
 
@@ -143,7 +147,7 @@ class WCSPH(Solver):
         "viscosity": Parameter("delta_sph", "-",
                                "viscous term on all pairs (delta_sph) or approaching pairs only (monaghan)",
                                choices=("delta_sph", "monaghan")),
-        "skin": Parameter(0.3, "dx", "Verlet skin of the neighbour list", low=0.0),
+        "skin": Parameter(0.5, "dx", "Verlet skin of the neighbour list", low=0.0),
     }
 
     def equation_of_state(self, case) -> EquationOfState:
@@ -159,6 +163,7 @@ class WCSPH(Solver):
         self._acc = np.empty_like(state.data)
         self._k = np.empty_like(state.data)
         self._p = np.empty(n)
+        self._vol = np.empty(n)
         self._grho = np.empty((2, n))
 
     def time_step(self) -> float:
@@ -174,8 +179,8 @@ class WCSPH(Solver):
         """d(x, y, u, v, rho)/dt at the state ``data`` (5, N), body force included."""
         nl = self.nlist.update(data[0:2])
         _pressure_and_density_gradient(data, mass, nl.ptr, nl.idx, self.h, self.c0, self.rho0,
-                                       self.eos == "tait", self._p, self._grho)
-        _rates(data, mass, nl.ptr, nl.idx, self.h, self.c0, self.rho0, self.alpha, self.delta,
+                                       self.eos == "tait", self._p, self._vol, self._grho)
+        _rates(data, self._vol, nl.ptr, nl.idx, self.h, self.c0, self.rho0, self.alpha, self.delta,
                self.viscosity == "monaghan", self._p, self._grho, out)
         out[2:4] += self.case.body_force(data[0:2])
         return out

@@ -1,0 +1,100 @@
+"""The command line, run as a user would: exit codes, one-line errors, the tables."""
+import json
+import subprocess
+import sys
+
+import pandas as pd
+import pytest
+
+from shiftbench.runner import sample_times
+
+TIMESERIES_COLUMNS = (
+    "run_id case shifter solver dx step t a_sph b_sph a_extent b_extent a_exact b_exact "
+    "axis_error_a axis_error_b kinetic_energy potential_energy compressible_energy "
+    "mechanical_energy_error total_mass area_error volume_error flagged_fraction "
+    "max_shift_over_dx linf_h_gradc").split()
+SUMMARY_COLUMNS = (
+    "run_id case shifter solver dx n_particles n_steps t_end status wall_s cpu_s compile_s "
+    "shift_wall_s particle_steps_per_s threads git_sha version_numpy version_numba").split()
+
+
+def shiftbench(*args):
+    return subprocess.run([sys.executable, "-m", "shiftbench.cli", *args], capture_output=True,
+                          text=True, timeout=300)
+
+
+def test_list_shows_builtins_with_origin():
+    out = shiftbench("list", "-v")
+    assert out.returncode == 0
+    assert "no_shifting  [built-in]" in out.stdout
+    assert "oscillating_droplet  [built-in]" in out.stdout
+    assert "cfl = 1.0 [-]" in out.stdout
+
+
+@pytest.mark.parametrize("args,message", [
+    (["run", "nocase", "--shifter", "no_shifting"], "unknown case 'nocase' (known: oscillating_droplet)"),
+    (["run", "oscillating_droplet", "--shifter", "magic"], "unknown shifter 'magic' (known: "),
+    (["run", "oscillating_droplet", "--shifter", "no_shifting", "--dx", "-0.1"], "--dx must be > 0"),
+    (["run", "oscillating_droplet", "--shifter", "no_shifting", "--dx", "0.5"], "too coarse"),
+    (["run", "oscillating_droplet", "--shifter", "no_shifting", "--param", "solver.cfx=1"],
+     "wcsph has no parameter 'cfx' (known: "),
+    (["run", "oscillating_droplet", "--shifter", "no_shifting", "--param", "solver.cfl=fast"],
+     "parameter 'wcsph.cfl' expects float"),
+    (["run", "oscillating_droplet", "--shifter", "no_shifting", "--param", "solver.eos=ideal"],
+     "must be one of linear, tait"),
+    (["run", "oscillating_droplet", "--shifter", "no_shifting", "--param", "delta_plus.R=1"],
+     "not case, solver or a shifter of this run"),
+    (["run", "oscillating_droplet", "--shifter", "no_shifting", "--param", "cfl"],
+     "component.parameter=value"),
+    (["run", "oscillating_droplet"], "--shifter"),
+    (["frobnicate"], "invalid choice"),
+])
+def test_bad_input_is_one_line_exit_2(args, message):
+    out = shiftbench(*args)
+    assert out.returncode == 2, out.stderr
+    assert message in out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1 and "Traceback" not in out.stderr
+
+
+def test_unwritable_output(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    out = shiftbench("run", "oscillating_droplet", "--shifter", "no_shifting", "--dx", "0.1",
+                     "--t-end", "0.01", "--output", str(blocker / "sub"))
+    assert out.returncode == 2 and "cannot write to output folder" in out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1
+
+
+def test_run_writes_tables(tmp_path):
+    out = shiftbench("run", "oscillating_droplet", "--shifter", "no_shifting", "--dx", "0.1",
+                     "--t-end", "0.3", "--sample-dt", "0.1", "--repeat", "2",
+                     "--param", "solver.cfl=1.5", "--param", "case.A0=0.5",
+                     "--output", str(tmp_path), "--quiet", "--threads", "1")
+    assert out.returncode == 0, out.stderr
+    ts = pd.read_parquet(tmp_path / "timeseries.parquet")
+    sm = pd.read_parquet(tmp_path / "summary.parquet")
+    meta = json.loads((tmp_path / "meta.json").read_text())
+    assert set(TIMESERIES_COLUMNS) <= set(ts.columns)
+    assert set(SUMMARY_COLUMNS) <= set(sm.columns)
+    assert len(sm) == 2 and sm.run_id.nunique() == 2 and (sm.status == "completed").all()
+    assert (sm.threads == 1).all() and (sm.compile_s > 0).all()
+    for _, run in ts.groupby("run_id"):
+        assert run.t.tolist() == pytest.approx([0.0, 0.1, 0.2, 0.3], abs=1e-12)
+        assert run.total_mass.nunique() == 1
+        assert run.flagged_fraction.max() == 0.0 and run.max_shift_over_dx.max() == 0.0
+    params = json.loads(sm.params.iloc[0])
+    assert params["solver"]["cfl"] == 1.5 and params["case"]["A0"] == 0.5
+    assert meta["invocations"][0]["runs"][0]["solver_params"] == {"cfl": "1.5"}
+    # a second call into the same folder adds runs, leaves no temp files
+    again = shiftbench("run", "oscillating_droplet", "--shifter", "no_shifting", "--dx", "0.1",
+                       "--t-end", "0.1", "--output", str(tmp_path), "--quiet")
+    assert again.returncode == 0
+    assert len(pd.read_parquet(tmp_path / "summary.parquet")) == 3
+    assert not list(tmp_path.glob(".*tmp"))
+
+
+def test_sample_times_include_paper_instants():
+    times = sample_times(20.0, 0.05, (15.687, 20.0))
+    assert times[0] == 0.0 and times[-1] == 20.0 and 15.687 in times
+    assert len(times) == 402
+    assert list(sample_times(0.12, 0.05, (15.687,))) == pytest.approx([0, 0.05, 0.1, 0.12])
