@@ -169,6 +169,8 @@ class ShiftResult:
     system_size: int = 0
     residual: float = 0.0
     extra: dict[str, float] = field(default_factory=dict)
+    #: apply the core's first-order Taylor correction of u, v, rho (physics.md 5.5)
+    correct_fields: bool = False
 
 
 class ShiftContext:

@@ -23,6 +23,7 @@ import numpy as np
 
 import shiftbench
 from shiftbench.api import ParameterError, ShiftContext
+from shiftbench.sph.field_correction import taylor_correct
 
 #: a sample instant counts as reached when closer than this fraction of a step
 _REACHED = 1e-6
@@ -120,6 +121,8 @@ class Simulation:
             mag2 = dr[0] * dr[0] + dr[1] * dr[1]
             moved = int(np.count_nonzero(mag2))
             max_shift = math.sqrt(float(mag2.max())) if mag2.size else 0.0
+            if res.correct_fields:
+                taylor_correct(state, ctx, dr)
             state.data[0:2] += dr
         w2 = time.perf_counter()
         self.wall_s += w2 - w0
