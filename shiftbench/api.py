@@ -181,8 +181,11 @@ class ShiftContext:
     """
 
     def __init__(self, state: ParticleState, neighbors, *, h: float, dx: float,
-                 dt: float, t: float, step: int, c0: float, rho0: float, u_ref: float) -> None:
+                 dt: float, t: float, step: int, c0: float, rho0: float, u_ref: float,
+                 wall: np.ndarray | None = None) -> None:
         self.state, self.neighbors = state, neighbors
+        #: bool (N,) particles that must never move (solid walls); all False if the case has none
+        self.wall = np.zeros(state.n, np.bool_) if wall is None else wall
         self.h, self.dx, self.dt, self.t, self.step = h, dx, dt, t, step
         self.c0, self.rho0, self.u_ref = c0, rho0, u_ref
         self._surface: dict = {}

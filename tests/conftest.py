@@ -35,8 +35,8 @@ def neighbors_of(pos, h, skin=0.0):
     return NeighborList(2.0 * h, skin).rebuild(pos)
 
 
-def make_context(state, h, dx, dt, u_ref=1.0, c0=15.0, skin=0.0):
+def make_context(state, h, dx, dt, u_ref=1.0, c0=15.0, skin=0.0, wall=None):
     """A ShiftContext on state with a fresh neighbour list (droplet constants by default)."""
     from shiftbench.api import ShiftContext
     return ShiftContext(state, neighbors_of(state.pos, h, skin), h=h, dx=dx, dt=dt, t=0.0,
-                        step=0, c0=c0, rho0=1000.0, u_ref=u_ref)
+                        step=0, c0=c0, rho0=1000.0, u_ref=u_ref, wall=wall)

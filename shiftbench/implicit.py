@@ -1,0 +1,377 @@
+"""Implicit iterative particle shifting: the core shared by ``niips``, ``lniips`` and
+``ips_diagonal`` (physics.md section 2).
+
+Each outer iteration drives grad C towards zero on an active set A by solving
+
+    K d = -grad C,   K_ii = V_i beta I,   K_ij = -V_j H_ij  (j in A, r_ij < 2h)
+
+(the Rastelli et al., CMAME 393 (2022) 114716 operator as read in physics.md 2.3), in
+the symmetric form Ht y = -grad C, d_i = y_i / V_i, where Ht = [-H(x_i - x_j)] is
+symmetric positive definite (Wendland C2 is a positive-definite function). Ht is
+assembled in numba straight into BSR arrays (2x2 blocks) and solved with conjugate
+gradients. The outer loop (NIIPS paper, Algorithm 1, with the loop condition read as
+physics.md 2.6 proposes) runs while L_inf(h |grad C|) over A > threshold AND the
+accumulated shift is below the cap.
+
+Free-surface handling (physics.md 2.9), parameter ``free_surface``:
+``literal``   surface particles fixed, their neighbours treated as interior (the paper);
+``project``   (a) tangential projection of grad C for particles within 2h of the surface;
+``band``      (b) particles with lambda <= 0.75 are fixed as well;
+``reference`` (c) grad C minus the truncation gradient of an ideal half-plane lattice at
+              the particle's depth below the surface (along its normal).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from shiftbench import kernels
+from shiftbench.api import Parameter, Shifter, ShiftResult
+from shiftbench.sph.field_correction import TAYLOR_CORRECTION
+
+FREE_SURFACE_MODES = ("literal", "project", "band", "reference")
+LAMBDA_BAND = 0.75
+
+# -- kernel sums on a subset of rows ----------------------------------------------------------
+
+
+@njit(cache=True, parallel=True)
+def grad_concentration_rows(x, y, vol, ptr, idx, h, rows, out):
+    """grad C_i = sum_j V_j grad_i W_ij for i in rows; out is (2, len(rows))."""
+    for a in prange(rows.shape[0]):
+        i = rows[a]
+        gx = 0.0
+        gy = 0.0
+        for k in range(ptr[i], ptr[i + 1]):
+            j = idx[k]
+            rx = x[i] - x[j]
+            ry = y[i] - y[j]
+            f = vol[j] * kernels.dw_over_r(math.sqrt(rx * rx + ry * ry), h)
+            gx += f * rx
+            gy += f * ry
+        out[0, a] = gx
+        out[1, a] = gy
+
+
+@njit(cache=True, parallel=True)
+def flag_with_neighbours(x, y, ptr, idx, h, trigger, excluded, out):
+    """out[i] = not excluded[i] and (trigger[i] or some trigger j within 2h) (Algorithm 1, l. 7-11)."""
+    support2 = 4.0 * h * h
+    for i in prange(x.shape[0]):
+        hit = False
+        if not excluded[i]:
+            hit = trigger[i]
+            if not hit:
+                for k in range(ptr[i], ptr[i + 1]):
+                    j = idx[k]
+                    if trigger[j] and (x[i] - x[j]) ** 2 + (y[i] - y[j]) ** 2 < support2:
+                        hit = True
+                        break
+        out[i] = hit
+
+
+# -- assembly and conjugate gradients ---------------------------------------------------------
+
+
+@njit(cache=True, parallel=True)
+def _count_blocks(x, y, ptr, idx, h, rows, slot, counts):
+    support2 = 4.0 * h * h
+    for a in prange(rows.shape[0]):
+        i = rows[a]
+        c = 1
+        for k in range(ptr[i], ptr[i + 1]):
+            j = idx[k]
+            if slot[j] >= 0 and (x[i] - x[j]) ** 2 + (y[i] - y[j]) ** 2 < support2:
+                c += 1
+        counts[a] = c
+
+
+@njit(cache=True, parallel=True)
+def _fill_blocks(x, y, ptr, idx, h, rows, slot, indptr, indices, data):
+    beta = -kernels.d2w(0.0, h)
+    support2 = 4.0 * h * h
+    for a in prange(rows.shape[0]):
+        i = rows[a]
+        b = indptr[a]
+        indices[b] = a
+        data[b, 0, 0] = beta
+        data[b, 0, 1] = 0.0
+        data[b, 1, 0] = 0.0
+        data[b, 1, 1] = beta
+        for k in range(ptr[i], ptr[i + 1]):
+            j = idx[k]
+            rx = x[i] - x[j]
+            ry = y[i] - y[j]
+            if slot[j] >= 0 and rx * rx + ry * ry < support2:
+                b += 1
+                hxx, hxy, hyy = kernels.hessian(rx, ry, h)
+                indices[b] = slot[j]
+                data[b, 0, 0] = -hxx
+                data[b, 0, 1] = -hxy
+                data[b, 1, 0] = -hxy
+                data[b, 1, 1] = -hyy
+
+
+def assemble(pos, neighbors, h, rows):
+    """BSR arrays (indptr, indices, data[nnzb, 2, 2]) of Ht = [-H(x_i - x_j)] over ``rows``.
+
+    Block row a is particle rows[a]; its diagonal block beta I comes first.
+    """
+    n = pos.shape[1]
+    slot = np.full(n, -1, np.int64)
+    slot[rows] = np.arange(rows.shape[0])
+    counts = np.empty(rows.shape[0], np.int64)
+    _count_blocks(pos[0], pos[1], neighbors.ptr, neighbors.idx, h, rows, slot, counts)
+    indptr = np.zeros(rows.shape[0] + 1, np.int64)
+    np.cumsum(counts, out=indptr[1:])
+    indices = np.empty(indptr[-1], np.int64)
+    data = np.empty((indptr[-1], 2, 2))
+    _fill_blocks(pos[0], pos[1], neighbors.ptr, neighbors.idx, h, rows, slot, indptr, indices, data)
+    return indptr, indices, data
+
+
+@njit(cache=True, parallel=True)
+def bsr_matvec(indptr, indices, data, v, out):
+    """out = A v for a 2x2-block BSR matrix; v and out are (m, 2)."""
+    for a in prange(indptr.shape[0] - 1):
+        s0 = 0.0
+        s1 = 0.0
+        for b in range(indptr[a], indptr[a + 1]):
+            c = indices[b]
+            s0 += data[b, 0, 0] * v[c, 0] + data[b, 0, 1] * v[c, 1]
+            s1 += data[b, 1, 0] * v[c, 0] + data[b, 1, 1] * v[c, 1]
+        out[a, 0] = s0
+        out[a, 1] = s1
+
+
+@njit(cache=True)
+def cg(indptr, indices, data, rhs, rtol, maxiter):
+    """Conjugate gradients for the SPD BSR system A x = rhs (m, 2), x0 = 0.
+
+    Returns (x, iterations, relative residual |r| / |rhs|)."""
+    x = np.zeros_like(rhs)
+    r = rhs.copy()
+    p = r.copy()
+    ap = np.empty_like(rhs)
+    bnorm = math.sqrt(np.sum(rhs * rhs))
+    if bnorm == 0.0:
+        return x, 0, 0.0
+    rr = np.sum(r * r)
+    it = 0
+    while it < maxiter and math.sqrt(rr) > rtol * bnorm:
+        bsr_matvec(indptr, indices, data, p, ap)
+        alpha = rr / np.sum(p * ap)
+        x += alpha * p
+        r -= alpha * ap
+        rr_new = np.sum(r * r)
+        p *= rr_new / rr
+        p += r
+        rr = rr_new
+        it += 1
+    return x, it, math.sqrt(rr) / bnorm
+
+
+# -- the cap on the accumulated shift ---------------------------------------------------------
+
+
+@njit(cache=True)
+def increment_scale(s, d, cap):
+    """Per particle, the largest lam in [0, 1] with |s_i + lam d_i| <= cap; s, d (2, m)."""
+    m = s.shape[1]
+    lam = np.ones(m)
+    for a in range(m):
+        dd = d[0, a] ** 2 + d[1, a] ** 2
+        if dd == 0.0:
+            continue
+        sd = s[0, a] * d[0, a] + s[1, a] * d[1, a]
+        ss = s[0, a] ** 2 + s[1, a] ** 2
+        if ss + 2.0 * sd + dd <= cap * cap:
+            continue
+        disc = max(sd * sd - dd * (ss - cap * cap), 0.0)
+        lam[a] = max((-sd + math.sqrt(disc)) / dd, 0.0)
+    return lam
+
+
+# -- (c): truncation gradient of an ideal half-plane lattice ----------------------------------
+
+
+def half_plane_reference(dx: float, h: float, layers: int = 6) -> np.ndarray:
+    """|h grad C| / h [1/m] of a perfect square half-plane lattice at depths (k + 1/2) dx,
+    k = 0 .. layers-1 (the truncation gradient; it points inward, against the normal)."""
+    from shiftbench.neighbors import NeighborList
+    width = 40
+    i, j = np.meshgrid(np.arange(width), np.arange(layers + 6))
+    pos = np.stack([i.ravel() * dx, -(j.ravel() + 0.5) * dx])
+    vol = np.full(pos.shape[1], dx * dx)
+    nl = NeighborList(2.0 * h, 0.0).rebuild(pos)
+    rows = np.flatnonzero((i.ravel() == width // 2) & (j.ravel() < layers))
+    g = np.empty((2, rows.shape[0]))
+    grad_concentration_rows(pos[0], pos[1], vol, nl.ptr, nl.idx, h, rows, g)
+    order = np.argsort(j.ravel()[rows])
+    return np.abs(g[1, order])
+
+
+# -- the shifters' common part ----------------------------------------------------------------
+
+IMPLICIT_PARAMETERS = {
+    "threshold": Parameter(0.01, "-", "target L_inf(h |grad C|) over the active set", low=0.0,
+                           low_open=True),
+    "cap": Parameter(0.05, "dx", "maximum accumulated shift per time step, 0 = none", low=0.0),
+    "cap_mode": Parameter("particle", "-",
+                          "per-particle clamp of the increment or one global scale factor",
+                          choices=("particle", "global")),
+    "max_outer": Parameter(20, "-", "maximum outer iterations per call", low=1),
+    "free_surface": Parameter("literal", "-", "free-surface treatment (physics.md 2.9)",
+                              choices=FREE_SURFACE_MODES),
+    "surface_detector": Parameter("marrone", "-", "free-surface detector", choices=("marrone", "lambda")),
+    "taylor_correction": TAYLOR_CORRECTION,
+}
+
+
+class ImplicitShifter(Shifter):
+    """Outer iterations of implicit shifting; subclasses choose the active set and the solve.
+
+    ``localized``: the active set is Algorithm 1's flagged set (else every free particle);
+    re-flagged after every outer iteration if the parameter ``rebuild`` is true.
+    ``diagonal``: the CG solve is replaced by d = -omega grad C / (beta V) (physics.md 2.7),
+    with the parameter ``omega``.
+    """
+
+    localized = False
+    diagonal = False
+    parameters = {**IMPLICIT_PARAMETERS,
+                  "cg_rtol": Parameter(1e-6, "-", "CG relative residual tolerance", low=0.0,
+                                       low_open=True),
+                  "cg_maxiter": Parameter(200, "-", "CG iteration limit", low=1)}
+
+    def setup(self, case, solver) -> None:
+        self.g_ref = (half_plane_reference(case.dx, case.h)
+                      if self.free_surface == "reference" else None)
+
+    # ------------------------------------------------------------------------------------------
+    def _rhs(self, x, vol, nl, h, rows, surface, near, depth):
+        """grad C on rows, with the free-surface mitigation applied."""
+        g = np.empty((2, rows.shape[0]))
+        grad_concentration_rows(x[0], x[1], vol, nl.ptr, nl.idx, h, rows, g)
+        mode = self.free_surface
+        if mode == "project":
+            sel = near[rows]
+            n = surface.normal[:, rows[sel]]
+            g[:, sel] -= (g[:, sel] * n).sum(axis=0) * n
+        elif mode == "reference":
+            sel = near[rows]
+            k = np.clip(depth[rows[sel]], 0, self.g_ref.shape[0] - 1)
+            # the lattice truncation gradient points inward (-n): remove it
+            g[:, sel] += self.g_ref[k] * surface.normal[:, rows[sel]]
+        return g
+
+    def shift(self, state, ctx) -> ShiftResult:
+        h, dx = ctx.h, ctx.dx
+        surface = ctx.surface(self.surface_detector)
+        excluded = surface.free_surface | ctx.wall
+        if self.free_surface == "band":
+            excluded |= surface.lam <= LAMBDA_BAND
+        near = surface.near
+        depth = None
+        if self.free_surface == "reference":
+            depth = _depth_layers(state.pos, ctx.neighbors, h, dx, surface.free_surface)
+        vol = state.volume
+        x = state.pos.copy()
+        nl = ctx.neighbors
+        free = np.flatnonzero(~excluded)
+
+        g = self._rhs(x, vol, nl, h, free, surface, near, depth)
+        hg = h * np.hypot(g[0], g[1])
+        if self.localized:
+            rows = self._flags(x, nl, h, free, hg, excluded)
+            g, hg = g[:, np.searchsorted(free, rows)], hg[np.searchsorted(free, rows)]
+        else:
+            rows = free
+        err_before = float(hg.max()) if rows.size else 0.0
+        s = np.zeros((2, rows.shape[0]))
+        cap = self.cap * dx if self.cap > 0 else np.inf
+        outer = cg_iters = 0
+        residual = 0.0
+        flagged = np.zeros(state.n, np.bool_)
+        flagged[rows] = True
+        err = err_before
+        while rows.size and err > self.threshold and outer < self.max_outer and \
+                np.sqrt((s * s).sum(axis=0)).max(initial=0.0) < cap * (1 - 1e-12):
+            d = self._solve(x, vol[rows], nl, h, rows, g)
+            if np.isfinite(cap):
+                lam = increment_scale(s, d, cap)
+                d *= lam if self.cap_mode == "particle" else lam.min()
+            s += d
+            x[:, rows] += d
+            outer += 1
+            cg_iters += self._last_iters
+            residual = self._last_residual
+            nl = nl.update(x)
+            if self.localized and self.params.get("rebuild", False):
+                g_free = self._rhs(x, vol, nl, h, free, surface, near, depth)
+                new_rows = self._flags(x, nl, h, free, h * np.hypot(*g_free), excluded)
+                s = _regrid(s, rows, new_rows, state.n)
+                rows = new_rows
+                flagged[rows] = True
+            g = self._rhs(x, vol, nl, h, rows, surface, near, depth)
+            hg = h * np.hypot(g[0], g[1])
+            err = float(hg.max()) if rows.size else 0.0
+        dr = np.zeros((2, state.n))
+        dr[:, rows] = s
+        return ShiftResult(
+            displacement=dr, flagged=flagged, iterations=outer, system_size=2 * int(rows.size),
+            residual=residual, correct_fields=self.taylor_correction,
+            extra={"flagged_count": float(flagged.sum()), "system_fraction": rows.size / state.n,
+                   "cg_iterations": float(cg_iters), "linf_before": err_before,
+                   "linf_after": err, "max_accumulated_over_dx":
+                       float(np.sqrt((s * s).sum(axis=0)).max(initial=0.0)) / dx})
+
+    def _flags(self, x, nl, h, free, hg_free, excluded):
+        trigger = np.zeros(x.shape[1], np.bool_)
+        trigger[free[hg_free > self.threshold]] = True
+        out = np.empty(x.shape[1], np.bool_)
+        flag_with_neighbours(x[0], x[1], nl.ptr, nl.idx, h, trigger, excluded, out)
+        return np.flatnonzero(out)
+
+    def _solve(self, x, vol_rows, nl, h, rows, g):
+        """d (2, m) with K d = -grad C on rows (CG), or the diagonal update."""
+        if self.diagonal:
+            self._last_iters, self._last_residual = 0, 0.0
+            return -self.omega * g / (-kernels.d2w(0.0, h) * vol_rows)
+        indptr, indices, data = assemble(x, nl, h, rows)
+        y, it, res = cg(indptr, indices, data, np.ascontiguousarray(-g.T), self.cg_rtol,
+                        self.cg_maxiter)
+        self._last_iters, self._last_residual = it, res
+        return y.T / vol_rows
+
+
+def _regrid(s, rows, new_rows, n):
+    """Carry the accumulated shift from one active set to another."""
+    full = np.zeros((2, n))
+    full[:, rows] = s
+    return full[:, new_rows]
+
+
+@njit(cache=True, parallel=True)
+def _depth_kernel(x, y, ptr, idx, fs, dx, out):
+    for i in prange(x.shape[0]):
+        best = 1e300
+        if fs[i]:
+            best = 0.0
+        else:
+            for k in range(ptr[i], ptr[i + 1]):
+                j = idx[k]
+                if fs[j]:
+                    d2 = (x[i] - x[j]) ** 2 + (y[i] - y[j]) ** 2
+                    if d2 < best:
+                        best = d2
+        out[i] = int(math.floor(math.sqrt(best) / dx + 0.5)) if best < 1e300 else 1 << 30
+
+
+def _depth_layers(pos, nl, h, dx, fs):
+    """Layer index below the surface: 0 = surface, k = about k dx from the nearest surface particle."""
+    out = np.empty(pos.shape[1], np.int64)
+    _depth_kernel(pos[0], pos[1], nl.ptr, nl.idx, fs, dx, out)
+    return out
