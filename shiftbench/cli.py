@@ -140,7 +140,8 @@ def _cmd_run(args, registry) -> int:
     done = 0
     try:
         for spec in specs:
-            rows, summary = execute(registry, spec, threads, progress=progress)
+            rows, summary, snapshots = execute(registry, spec, threads, progress=progress)
+            results.write_snapshots(out, summary["run_id"], snapshots)
             results.append_run(out, rows, summary)
             done += 1
             if not args.quiet:

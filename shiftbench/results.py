@@ -7,16 +7,22 @@ with an existing ``run_id`` replaces the old rows.
 """
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import os
 import tempfile
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
 TIMESERIES = "timeseries.parquet"
 SUMMARY = "summary.parquet"
 META = "meta.json"
+SNAPSHOTS = "snapshots"
+_UMASK = os.umask(0)
+os.umask(_UMASK)
 
 
 def _atomic(path: Path, write) -> None:
@@ -25,6 +31,7 @@ def _atomic(path: Path, write) -> None:
     os.close(fd)
     try:
         write(tmp)
+        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; results are ordinary files
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -47,19 +54,51 @@ def _merge(path: Path, new: pd.DataFrame) -> pd.DataFrame:
     return pd.concat([old, new], ignore_index=True)
 
 
+@contextlib.contextmanager
+def _locked(out: Path):
+    """Exclusive lock on the folder's tables, so concurrent runs into one folder merge safely."""
+    with open(out / ".lock", "a") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
 def append_run(out: Path, rows: list[dict], summary: dict) -> None:
     """Merge one run's rows and summary into the tables in ``out``."""
-    ts = _merge(out / TIMESERIES, pd.DataFrame(rows))
-    sm = _merge(out / SUMMARY, pd.DataFrame([summary]))
-    _atomic(out / TIMESERIES, lambda p: ts.to_parquet(p, index=False))
-    _atomic(out / SUMMARY, lambda p: sm.to_parquet(p, index=False))
+    with _locked(out):
+        ts = _merge(out / TIMESERIES, pd.DataFrame(rows))
+        sm = _merge(out / SUMMARY, pd.DataFrame([summary]))
+        _atomic(out / TIMESERIES, lambda p: ts.to_parquet(p, index=False))
+        _atomic(out / SUMMARY, lambda p: sm.to_parquet(p, index=False))
+
+
+def write_snapshots(out: Path, run_id: str, arrays: dict) -> None:
+    """``snapshots/<run_id>.npz``: particle positions and masks at the case's instants."""
+    if not arrays:
+        return
+    folder = out / SNAPSHOTS
+    folder.mkdir(exist_ok=True)
+    _atomic(folder / f"{run_id}.npz", lambda p: np.savez_compressed(open(p, "wb"), **arrays))
+
+
+def load_snapshot(out: Path, run_id: str, t: float) -> dict | None:
+    path = Path(out) / SNAPSHOTS / f"{run_id}.npz"
+    if not path.exists():
+        return None
+    with np.load(path) as z:
+        prefix = f"t{t:g}/"
+        found = {k[len(prefix):]: z[k] for k in z.files if k.startswith(prefix)}
+    return found or None
 
 
 def append_meta(out: Path, entry: dict) -> None:
     path = out / META
-    meta = json.loads(path.read_text()) if path.exists() else {"invocations": []}
-    meta["invocations"].append(entry)
-    _atomic(path, lambda p: Path(p).write_text(json.dumps(meta, indent=2, default=str) + "\n"))
+    with _locked(out):
+        meta = json.loads(path.read_text()) if path.exists() else {"invocations": []}
+        meta["invocations"].append(entry)
+        _atomic(path, lambda p: Path(p).write_text(json.dumps(meta, indent=2, default=str) + "\n"))
 
 
 def load(out: Path) -> tuple[pd.DataFrame, pd.DataFrame, dict]:

@@ -112,14 +112,15 @@ class Simulation:
                            dt=dt, t=self.t, step=self.step, c0=self.case.c0,
                            rho0=self.case.rho0, u_ref=self.case.U)
         res = self.shifter.shift(state, ctx)
-        moved, max_shift = 0, 0.0
+        moved, max_shift, self.moved_mask = 0, 0.0, None
         if res.displacement is not None:
             dr = res.displacement
             if dr.shape != state.pos.shape:
                 raise ValueError(f"shifter {self.shifter.name} returned displacement of shape "
                                  f"{dr.shape}, expected {state.pos.shape}")
             mag2 = dr[0] * dr[0] + dr[1] * dr[1]
-            moved = int(np.count_nonzero(mag2))
+            self.moved_mask = mag2 > 0.0
+            moved = int(np.count_nonzero(self.moved_mask))
             max_shift = math.sqrt(float(mag2.max())) if mag2.size else 0.0
             if res.correct_fields:
                 taylor_correct(state, ctx, dr)
@@ -150,6 +151,7 @@ class Simulation:
         surface = ShiftContext(state, nl, h=h, dx=self.case.dx, dt=self.dt, t=self.t,
                                step=self.step, c0=self.case.c0, rho0=self.case.rho0,
                                u_ref=self.case.U).surface()
+        self._sample_surface = surface
         hg = h * np.hypot(surface.gradc[0], surface.gradc[1])
         not_fs = ~surface.free_surface
         deep = not_fs & ~surface.near
@@ -171,6 +173,15 @@ class Simulation:
             row.update({f"shift_{k}": float(v) for k, v in res.extra.items()})
         self.moved_sum, self.steps_since_sample = 0.0, 0
         return row
+
+    def snapshot(self) -> dict[str, np.ndarray]:
+        """Compact particle picture at the last sample (call after diagnostics())."""
+        d, surface = self.state.data, self._sample_surface
+        moved = self.moved_mask if self.moved_mask is not None else np.zeros(self.state.n, bool)
+        return {"x": d[0].astype(np.float32), "y": d[1].astype(np.float32),
+                "speed": np.hypot(d[2], d[3]).astype(np.float32),
+                "free_surface": surface.free_surface.copy(), "near_surface": surface.near.copy(),
+                "moved": moved.copy()}
 
     def finite(self) -> bool:
         return bool(np.isfinite(self.state.data).all())
@@ -202,7 +213,9 @@ def warm_up(case, solver, shifter, steps: int = 3) -> float:
 
 
 def execute(registry, spec: RunSpec, threads: int, progress: bool = False):
-    """Run one spec; returns (list of timeseries rows, summary row)."""
+    """Run one spec; returns (timeseries rows, summary row, snapshots).
+
+    ``snapshots`` maps "t<time>/<field>" to arrays at the case's sample instants."""
     import numba
 
     numba.set_num_threads(threads)
@@ -214,7 +227,9 @@ def execute(registry, spec: RunSpec, threads: int, progress: bool = False):
     ident = {"run_id": run_id, "case": spec.case, "shifter": spec.shifter,
              "solver": spec.solver, "dx": case.dx, "repeat": spec.repeat}
     targets = sample_times(case.t_end, spec.sample_dt, case.sample_instants)
+    snapshot_at = {round(t, 9) for t in case.sample_instants}
     rows: list[dict] = []
+    snapshots: dict[str, np.ndarray] = {}
     sample_s = 0.0
     status, reason = "completed", ""
 
@@ -223,6 +238,8 @@ def execute(registry, spec: RunSpec, threads: int, progress: bool = False):
         s0 = time.perf_counter()
         rows.append({**ident, "step": sim.step, "t": sim.t, **case.measure(sim.state, sim.t),
                      **sim.diagnostics()})
+        if round(sim.t, 9) in snapshot_at:
+            snapshots.update({f"t{sim.t:g}/{k}": v for k, v in sim.snapshot().items()})
         sample_s += time.perf_counter() - s0
 
     bar = _progress_bar(case.t_end, f"{spec.shifter} dx={case.dx:g}") if progress else None
@@ -255,7 +272,7 @@ def execute(registry, spec: RunSpec, threads: int, progress: bool = False):
                               "shifter": shifter.params, "sample_dt": spec.sample_dt}),
         **{f"version_{k}": v for k, v in versions().items()},
     }
-    return rows, summary
+    return rows, summary, snapshots
 
 
 def _progress_bar(total: float, desc: str):

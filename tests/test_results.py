@@ -19,7 +19,7 @@ def test_failed_write_keeps_previous_tables(tmp_path, monkeypatch):
         results.append_run(tmp_path, [{"run_id": "b", "t": 0.0}], {"run_id": "b"})
     monkeypatch.undo()
     pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / results.SUMMARY), before)
-    assert sorted(p.name for p in tmp_path.iterdir()) == [results.SUMMARY, results.TIMESERIES]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".lock", results.SUMMARY, results.TIMESERIES]
 
 
 def test_rerun_with_same_id_replaces_rows(tmp_path):
