@@ -49,6 +49,27 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--sample-dt", type=float, default=0.05, help="sampling interval [s]")
     run.add_argument("--output", default="shiftbench-results", help="output folder")
     run.add_argument("--quiet", action="store_true", help="no progress bar or run lines")
+
+    su = sub.add_parser("suite", help="run a suite (built-in name or TOML run file), then report")
+    su.add_argument("suite", help="suite name (table2) or path of a .toml run file")
+    prof = su.add_mutually_exclusive_group()
+    prof.add_argument("--quick", dest="profile", action="store_const", const="quick",
+                      help="coarse profile, a few minutes on 2 cores (default)")
+    prof.add_argument("--paper", dest="profile", action="store_const", const="paper",
+                      help="the paper's resolution (Table I exactly); hours")
+    prof.add_argument("--profile", dest="profile", help="another profile of the run file")
+    su.add_argument("--all", action="store_true", help="every registered shifter")
+    su.add_argument("--shifter", action="append", metavar="NAME", help="only these shifters")
+    su.add_argument("--repeat", type=int, help="repetitions (default from the run file)")
+    su.add_argument("--threads", type=int, help="numba threads (default from the run file)")
+    su.add_argument("--output", help="output folder (default shiftbench-results/SUITE-PROFILE)")
+    su.add_argument("--force", action="store_true", help="rerun runs that are already complete")
+    su.add_argument("--no-report", action="store_true", help="do not write DIR/report")
+    su.add_argument("--quiet", action="store_true", help="no progress bar or run lines")
+
+    rep = sub.add_parser("report", help="tables and figures from a results folder")
+    rep.add_argument("results", help="folder with timeseries.parquet and summary.parquet")
+    rep.add_argument("--output", help="report folder (default RESULTS/report)")
     return p
 
 
@@ -111,22 +132,27 @@ def _specs(args, registry) -> list[RunSpec]:
     return specs
 
 
-def _cmd_run(args, registry) -> int:
-    specs = _specs(args, registry)
-    threads = args.threads
-    if threads is not None and threads < 1:
-        raise UsageError(f"--threads must be >= 1, got {threads}")
+def _threads(requested: int | None) -> int:
     import numba
-    if threads is None:
-        threads = numba.config.NUMBA_NUM_THREADS
-    elif threads > numba.config.NUMBA_NUM_THREADS:
-        raise UsageError(f"--threads {threads} exceeds the {numba.config.NUMBA_NUM_THREADS} "
-                         "threads numba can use here")
-    out = Path(args.output)
+    available = numba.config.NUMBA_NUM_THREADS
+    if requested is None:
+        return available
+    if requested < 1:
+        raise UsageError(f"--threads must be >= 1, got {requested}")
+    if requested > available:
+        raise UsageError(f"--threads {requested} exceeds the {available} threads numba can use here")
+    return requested
+
+
+def _writable(out: Path) -> None:
     try:
         results.check_writable(out)
     except OSError as exc:
         raise UsageError(f"cannot write to output folder '{out}': {exc.strerror or exc}") from None
+
+
+def _execute(registry, specs, threads: int, out: Path, quiet: bool, skip_done: bool = False) -> int:
+    """Run specs into the tables in out; returns the number of runs done (skipped ones excluded)."""
     results.append_meta(out, {
         "command": " ".join(["shiftbench", *sys.argv[1:]]), "argv": sys.argv,
         "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "threads": threads,
@@ -136,27 +162,83 @@ def _cmd_run(args, registry) -> int:
                   "sample_dt": s.sample_dt} for s in specs],
         "versions": versions(),
     })
-    progress = not args.quiet and sys.stderr.isatty()
+    done_ids = results.completed_run_ids(out) if skip_done else set()
+    progress = not quiet and sys.stderr.isatty()
     done = 0
     try:
-        for spec in specs:
+        for k, spec in enumerate(specs):
+            if spec.run_id(_dx(registry, spec)) in done_ids:
+                if not quiet:
+                    print(f"[{k + 1}/{len(specs)}] {spec.run_id(_dx(registry, spec))}: already complete, kept")
+                continue
             rows, summary, snapshots = execute(registry, spec, threads, progress=progress)
             results.write_snapshots(out, summary["run_id"], snapshots)
             results.append_run(out, rows, summary)
             done += 1
-            if not args.quiet:
+            if not quiet:
                 last = rows[-1]
-                print(f"{summary['run_id']}: {summary['status']}, {summary['n_particles']} "
-                      f"particles, {summary['n_steps']} steps, wall {summary['wall_s']:.2f} s "
-                      f"(compile {summary['compile_s']:.1f} s), t = {last['t']:g} s: "
-                      f"axis errors {100 * last['axis_error_a']:.2f} % / "
+                print(f"[{k + 1}/{len(specs)}] {summary['run_id']}: {summary['status']}, "
+                      f"{summary['n_particles']} particles, {summary['n_steps']} steps, wall "
+                      f"{summary['wall_s']:.2f} s (compile {summary['compile_s']:.1f} s), t = "
+                      f"{last['t']:g} s: axis errors {100 * last['axis_error_a']:.2f} % / "
                       f"{100 * last['axis_error_b']:.2f} %, energy error "
                       f"{100 * last['mechanical_energy_error']:.2f} %", flush=True)
     except KeyboardInterrupt:
-        print(f"shiftbench: interrupted; {done} completed run(s) kept in {out}", file=sys.stderr)
-        return 130
+        print(f"shiftbench: interrupted; completed runs are kept in {out}", file=sys.stderr)
+        raise SystemExit(130) from None
+    return done
+
+
+def _dx(registry, spec) -> float:
+    return registry.get("cases", spec.case)(**spec.case_params).dx
+
+
+def _cmd_run(args, registry) -> int:
+    specs = _specs(args, registry)
+    threads = _threads(args.threads)
+    out = Path(args.output)
+    _writable(out)
+    _execute(registry, specs, threads, out, args.quiet)
     if not args.quiet:
         print(f"tables written to {out}/ ({results.TIMESERIES}, {results.SUMMARY}, {results.META})")
+    return 0
+
+
+def _cmd_suite(args, registry) -> int:
+    from shiftbench import suite as suites
+    definition = suites.load(args.suite)
+    if args.repeat is not None and args.repeat < 1:
+        raise UsageError(f"--repeat must be >= 1, got {args.repeat}")
+    shifters = registry.names("shifters") if args.all else args.shifter
+    for name in shifters or []:
+        registry.get("shifters", name)
+    specs, settings = suites.plan(definition, registry, args.profile, shifters, args.repeat)
+    threads = _threads(args.threads if args.threads is not None else
+                       min(int(settings.get("threads", 1)), _threads(None)))
+    name = definition.get("name", Path(args.suite).stem)
+    out = Path(args.output or f"shiftbench-results/{name}-{settings['profile'] or 'default'}")
+    _writable(out)
+    done = _execute(registry, specs, threads, out, args.quiet, skip_done=not args.force)
+    if not args.quiet:
+        print(f"suite {name} ({settings['profile']}): {done} run(s) done, "
+              f"{len(specs) - done} kept from before; tables in {out}/")
+    if not args.no_report:
+        from shiftbench import report
+        where = report.build(out, out / "report", registry, " ".join(["shiftbench", *sys.argv[1:]]))
+        if not args.quiet:
+            print(f"report written to {where}/")
+    return 0
+
+
+def _cmd_report(args, registry) -> int:
+    from shiftbench import report
+    src = Path(args.results)
+    if not (src / results.SUMMARY).exists() or not (src / results.TIMESERIES).exists():
+        raise UsageError(f"'{src}' holds no shiftbench tables ({results.SUMMARY}, {results.TIMESERIES})")
+    out = Path(args.output) if args.output else src / "report"
+    _writable(out)
+    where = report.build(src, out, registry, " ".join(["shiftbench", *sys.argv[1:]]))
+    print(f"report written to {where}/")
     return 0
 
 
@@ -164,7 +246,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         args = _parser().parse_args(argv)
         registry = load()
-        return {"list": _cmd_list, "run": _cmd_run}[args.command](args, registry)
+        commands = {"list": _cmd_list, "run": _cmd_run, "suite": _cmd_suite, "report": _cmd_report}
+        return commands[args.command](args, registry)
     except (UsageError, ParameterError) as exc:
         print(f"shiftbench: error: {exc}", file=sys.stderr)
         return EXIT_USAGE

@@ -101,6 +101,15 @@ def append_meta(out: Path, entry: dict) -> None:
         _atomic(path, lambda p: Path(p).write_text(json.dumps(meta, indent=2, default=str) + "\n"))
 
 
+def completed_run_ids(out: Path) -> set[str]:
+    """run_ids with status 'completed' in the folder's summary (empty if there is none)."""
+    path = Path(out) / SUMMARY
+    if not path.exists():
+        return set()
+    sm = pd.read_parquet(path, columns=["run_id", "status"])
+    return set(sm.loc[sm["status"] == "completed", "run_id"])
+
+
 def load(out: Path) -> tuple[pd.DataFrame, pd.DataFrame, dict]:
     """(timeseries, summary, meta) of a results folder."""
     out = Path(out)

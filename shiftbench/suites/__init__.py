@@ -1,0 +1,1 @@
+"""Built-in suite run files (TOML)."""
