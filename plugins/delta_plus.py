@@ -19,11 +19,11 @@ from shiftbench.sph.field_correction import TAYLOR_CORRECTION
 
 @njit(cache=True, parallel=True)
 def delta_plus_displacement(data, mass, ptr, idx, h, w_dx, R, n_exp, coeff, lam,
-                            normal, lam_zero, lam_free, cap, out, mode):
-    """Write dr (2, N) into out; mode[i] = 0 full, 1 projected, 2 zeroed."""
+                            normal, lam_zero, lam_free, cap, wall, out, mode):
+    """Write dr (2, N) into out; mode[i] = 0 full, 1 projected, 2 zeroed (surface or wall)."""
     x, y, rho = data[0], data[1], data[4]
     for i in prange(x.shape[0]):
-        if lam[i] < lam_zero:
+        if lam[i] < lam_zero or wall[i]:
             out[0, i] = 0.0
             out[1, i] = 0.0
             mode[i] = 2
@@ -87,7 +87,7 @@ class DeltaPlus(Shifter):
         delta_plus_displacement(state.data, state.mass, ctx.neighbors.ptr, ctx.neighbors.idx,
                                 ctx.h, self.w_dx, self.R, self.n, coeff, surface.lam,
                                 surface.normal, self.lambda_zero, self.lambda_free,
-                                self.max_shift * ctx.dx, dr, mode)
+                                self.max_shift * ctx.dx, ctx.wall, dr, mode)
         return ShiftResult(
             displacement=dr, flagged=mode != 2, correct_fields=self.taylor_correction,
             extra={"zeroed_fraction": float(np.count_nonzero(mode == 2)) / n,

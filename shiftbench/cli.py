@@ -28,13 +28,21 @@ class _Parser(argparse.ArgumentParser):
 
 def _parser() -> argparse.ArgumentParser:
     p = _Parser(prog="shiftbench", description="Benchmark particle-shifting methods for WCSPH.")
+    common = _Parser(add_help=False)
+    common.add_argument("--plugins-dir", action="append", default=[], metavar="DIR",
+                        help="also load every *.py file in DIR as a plugin")
+    common.add_argument("--block", action="append", default=[], metavar="NAME",
+                        help="leave out this plugin or shifter/case/solver name")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
-    ls = sub.add_parser("list", help="list registered shifters, cases and solvers")
+    def add(name, **kw):
+        return sub.add_parser(name, parents=[common], **kw)
+
+    ls = add("list", help="list registered shifters, cases and solvers")
     ls.add_argument("kind", nargs="?", choices=sorted(KINDS), help="only this kind")
     ls.add_argument("-v", "--verbose", action="store_true", help="show parameters")
 
-    run = sub.add_parser("run", help="run a case with one or more shifters")
+    run = add("run", help="run a case with one or more shifters")
     run.add_argument("case", help="case name (see `shiftbench list cases`)")
     run.add_argument("--shifter", action="append", required=True, metavar="NAME",
                      help="shifting method; repeat to run several one after the other")
@@ -50,7 +58,7 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--output", default="shiftbench-results", help="output folder")
     run.add_argument("--quiet", action="store_true", help="no progress bar or run lines")
 
-    su = sub.add_parser("suite", help="run a suite (built-in name or TOML run file), then report")
+    su = add("suite", help="run a suite (built-in name or TOML run file), then report")
     su.add_argument("suite", help="suite name (table2) or path of a .toml run file")
     prof = su.add_mutually_exclusive_group()
     prof.add_argument("--quick", dest="profile", action="store_const", const="quick",
@@ -67,7 +75,10 @@ def _parser() -> argparse.ArgumentParser:
     su.add_argument("--no-report", action="store_true", help="do not write DIR/report")
     su.add_argument("--quiet", action="store_true", help="no progress bar or run lines")
 
-    rep = sub.add_parser("report", help="tables and figures from a results folder")
+    chk = add("check-plugin", help="run the conformance checks on a shifter")
+    chk.add_argument("name", help="shifter name")
+
+    rep = add("report", help="tables and figures from a results folder")
     rep.add_argument("results", help="folder with timeseries.parquet and summary.parquet")
     rep.add_argument("--output", help="report folder (default RESULTS/report)")
     return p
@@ -85,6 +96,10 @@ def _cmd_list(args, registry) -> int:
             if args.verbose:
                 for key, spec in e.cls.parameters.items():
                     print(f"      {key} = {spec.describe()}")
+    if registry.unavailable:
+        print("unavailable:")
+        for u in registry.unavailable:
+            print(f"  {u.name}  [{u.origin}]  {u.reason}")
     return 0
 
 
@@ -176,13 +191,18 @@ def _execute(registry, specs, threads: int, out: Path, quiet: bool, skip_done: b
             results.append_run(out, rows, summary)
             done += 1
             if not quiet:
+                if not rows:
+                    print(f"[{k + 1}/{len(specs)}] {summary['run_id']}: {summary['status']}: "
+                          f"{summary['reason']}", flush=True)
+                    continue
                 last = rows[-1]
                 print(f"[{k + 1}/{len(specs)}] {summary['run_id']}: {summary['status']}, "
                       f"{summary['n_particles']} particles, {summary['n_steps']} steps, wall "
                       f"{summary['wall_s']:.2f} s (compile {summary['compile_s']:.1f} s), t = "
                       f"{last['t']:g} s: axis errors {100 * last['axis_error_a']:.2f} % / "
                       f"{100 * last['axis_error_b']:.2f} %, energy error "
-                      f"{100 * last['mechanical_energy_error']:.2f} %", flush=True)
+                      f"{100 * last['mechanical_energy_error']:.2f} %"
+                      + (f" ({summary['reason']})" if summary["reason"] else ""), flush=True)
     except KeyboardInterrupt:
         print(f"shiftbench: interrupted; completed runs are kept in {out}", file=sys.stderr)
         raise SystemExit(130) from None
@@ -230,6 +250,19 @@ def _cmd_suite(args, registry) -> int:
     return 0
 
 
+def _cmd_check_plugin(args, registry) -> int:
+    from shiftbench.testing import run_checks
+    entry = registry.entries["shifters"].get(args.name)
+    registry.get("shifters", args.name)  # unknown name: the usual one-line error
+    print(f"conformance of shifter '{args.name}' [{entry.origin}]:")
+    verdicts = run_checks(entry.cls)
+    for label, verdict, detail in verdicts:
+        print(f"  {verdict:<5} {label:<26} {detail}")
+    failed = [v for v in verdicts if v[1] in ("FAIL", "ERROR")]
+    print(f"{len(verdicts) - len(failed)} passed, {len(failed)} failed")
+    return 1 if failed else 0
+
+
 def _cmd_report(args, registry) -> int:
     from shiftbench import report
     src = Path(args.results)
@@ -245,8 +278,9 @@ def _cmd_report(args, registry) -> int:
 def main(argv: list[str] | None = None) -> int:
     try:
         args = _parser().parse_args(argv)
-        registry = load()
-        commands = {"list": _cmd_list, "run": _cmd_run, "suite": _cmd_suite, "report": _cmd_report}
+        registry = load(args.plugins_dir, args.block)
+        commands = {"list": _cmd_list, "run": _cmd_run, "suite": _cmd_suite,
+                    "check-plugin": _cmd_check_plugin, "report": _cmd_report}
         return commands[args.command](args, registry)
     except (UsageError, ParameterError) as exc:
         print(f"shiftbench: error: {exc}", file=sys.stderr)

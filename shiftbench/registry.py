@@ -5,7 +5,12 @@ third-party packages, so listing and lookup treat them alike.
 """
 from __future__ import annotations
 
+import importlib.util
+import os
+import sys
 from dataclasses import dataclass
+from importlib import metadata
+from pathlib import Path
 
 import pluggy
 
@@ -13,6 +18,7 @@ from shiftbench import hookspecs
 from shiftbench.api import Case, Component, ParameterError, Shifter, Solver
 
 GROUP = "shiftbench"
+DISABLE_AUTOLOAD = "SHIFTBENCH_DISABLE_PLUGIN_AUTOLOAD"
 KINDS = {"shifters": Shifter, "cases": Case, "solvers": Solver}
 
 
@@ -30,26 +36,46 @@ class UnknownPlugin(ParameterError):
     """A name that is not registered; the message lists the known names."""
 
 
+@dataclass(frozen=True)
+class Unavailable:
+    """A plugin that could not be used, and why (listed instead of breaking the tool)."""
+
+    name: str
+    origin: str
+    reason: str
+
+
 class Registry:
-    def __init__(self, pm: pluggy.PluginManager) -> None:
+    """Classes by kind and name, from a PluginManager whose plugins carry origins."""
+
+    def __init__(self, pm: pluggy.PluginManager, origins: dict[str, str] | None = None,
+                 unavailable: list[Unavailable] | None = None, block: tuple[str, ...] = ()) -> None:
         self.pm = pm
-        origins = {id(plugin): f"{dist.project_name} {dist.version}"
-                   for plugin, dist in pm.list_plugin_distinfo()}
+        origins = origins or {}
+        self.unavailable = list(unavailable or [])
         self.entries: dict[str, dict[str, Entry]] = {}
         for kind, base in KINDS.items():
             hook = getattr(pm.hook, f"shiftbench_register_{kind}")
             table: dict[str, Entry] = {}
-            for impl in hook.get_hookimpls():
-                origin = origins.get(id(impl.plugin), impl.plugin_name)
-                if origin.startswith("shiftbench "):
-                    origin = "built-in"
-                for cls in impl.function() or []:
+            for impl in hook.get_hookimpls():  # registration order: built-ins first
+                origin = origins.get(impl.plugin_name, impl.plugin_name)
+                try:
+                    classes = list(impl.function() or [])
+                except Exception as exc:  # a broken plugin must not break the tool
+                    self.unavailable.append(Unavailable(impl.plugin_name, origin, _why(exc)))
+                    continue
+                for cls in classes:
                     if not (isinstance(cls, type) and issubclass(cls, base) and cls.name):
-                        raise TypeError(f"{impl.plugin_name}: {cls!r} is not a named {base.__name__}")
-                    if cls.name in table:
-                        raise TypeError(f"{kind[:-1]} '{cls.name}' registered twice "
-                                        f"({table[cls.name].origin} and {origin})")
-                    table[cls.name] = Entry(kind, cls.name, cls, origin)
+                        self.unavailable.append(Unavailable(
+                            impl.plugin_name, origin, f"{cls!r} is not a named {base.__name__}"))
+                    elif cls.name in block:
+                        continue
+                    elif cls.name in table:
+                        self.unavailable.append(Unavailable(
+                            cls.name, origin,
+                            f"{kind[:-1]} name already registered by {table[cls.name].origin}"))
+                    else:
+                        table[cls.name] = Entry(kind, cls.name, cls, origin)
             self.entries[kind] = dict(sorted(table.items()))
 
     def names(self, kind: str) -> list[str]:
@@ -60,13 +86,86 @@ class Registry:
             return self.entries[kind][name].cls
         except KeyError:
             known = ", ".join(self.names(kind)) or "none"
-            raise UnknownPlugin(f"unknown {kind[:-1]} '{name}' (known: {known})") from None
+            why = next((f"; '{name}' is unavailable: {u.reason}" for u in self.unavailable
+                        if u.name == name), "")
+            raise UnknownPlugin(f"unknown {kind[:-1]} '{name}' (known: {known}){why}") from None
 
 
-def load() -> Registry:
-    """A registry of everything installed in the ``shiftbench`` entry-point group."""
+def _why(exc: BaseException) -> str:
+    return f"{type(exc).__name__}: {exc}".splitlines()[0][:300]
+
+
+def _autoload_disabled() -> bool:
+    return os.environ.get(DISABLE_AUTOLOAD, "").strip().lower() not in ("", "0", "false", "no")
+
+
+def load(plugins_dirs=(), block=(), autoload: bool | None = None) -> Registry:
+    """A registry of the ``shiftbench`` entry-point group plus ``*.py`` files in plugins_dirs.
+
+    ``block``: plugin (entry-point or file) names and class names to leave out.
+    ``autoload=False`` (or SHIFTBENCH_DISABLE_PLUGIN_AUTOLOAD=1) loads only shiftbench's own
+    entry points, no third-party distribution.
+    """
+    if autoload is None:
+        autoload = not _autoload_disabled()
+    block = tuple(block)
     pm = pluggy.PluginManager(GROUP)
     pm.add_hookspecs(hookspecs)
-    pm.load_setuptools_entrypoints(GROUP)
+    origins: dict[str, str] = {}
+    unavailable: list[Unavailable] = []
+
+    def register(module, name: str, origin: str) -> None:
+        try:
+            pm.register(module, name=name)
+        except Exception as exc:
+            unavailable.append(Unavailable(name, origin, _why(exc)))
+        else:
+            origins[name] = origin
+
+    def dist_name(ep) -> str:
+        return ep.dist.metadata["Name"] if ep.dist is not None else "unknown"
+
+    eps = sorted(metadata.entry_points(group=GROUP), key=lambda ep: (dist_name(ep) != "shiftbench",
+                                                                     dist_name(ep), ep.name))
+    for ep in eps:
+        dist = dist_name(ep)
+        builtin = dist == "shiftbench"
+        if (not autoload and not builtin) or ep.name in block or pm.get_plugin(ep.name):
+            continue
+        origin = "built-in" if builtin else f"{dist} {ep.dist.version}"
+        try:
+            module = ep.load()
+        except Exception as exc:
+            unavailable.append(Unavailable(ep.name, origin, _why(exc)))
+            continue
+        register(module, ep.name, origin)
+
+    for folder in plugins_dirs:
+        folder = Path(folder)
+        if not folder.is_dir():
+            raise ParameterError(f"plugins folder '{folder}' does not exist")
+        for path in sorted(folder.glob("*.py")):
+            if path.stem in block or path.stem.startswith("_"):
+                continue
+            origin = f"file {path}"
+            try:
+                module = _import_file(path)
+            except Exception as exc:
+                unavailable.append(Unavailable(path.stem, origin, _why(exc)))
+                continue
+            register(module, f"file:{path}", origin)
     pm.check_pending()
-    return Registry(pm)
+    return Registry(pm, origins, unavailable, block)
+
+
+def _import_file(path: Path):
+    name = f"shiftbench_local_{path.stem}"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    try:
+        spec.loader.exec_module(module)
+    except BaseException:
+        del sys.modules[name]
+        raise
+    return module

@@ -46,12 +46,13 @@ def check_writable(out: Path) -> None:
         pass
 
 
-def _merge(path: Path, new: pd.DataFrame) -> pd.DataFrame:
-    if not path.exists():
+def _merge(path: Path, new: pd.DataFrame, run_id: str) -> pd.DataFrame:
+    """Existing rows minus those of run_id, plus new."""
+    old = pd.read_parquet(path) if path.exists() else pd.DataFrame()
+    if "run_id" not in old.columns:
         return new
-    old = pd.read_parquet(path)
-    old = old[~old["run_id"].isin(new["run_id"].unique())]
-    return pd.concat([old, new], ignore_index=True)
+    old = old[old["run_id"] != run_id]
+    return pd.concat([old, new], ignore_index=True) if len(new) else old
 
 
 @contextlib.contextmanager
@@ -68,9 +69,11 @@ def _locked(out: Path):
 def append_run(out: Path, rows: list[dict], summary: dict) -> None:
     """Merge one run's rows and summary into the tables in ``out``."""
     with _locked(out):
-        ts = _merge(out / TIMESERIES, pd.DataFrame(rows))
-        sm = _merge(out / SUMMARY, pd.DataFrame([summary]))
-        _atomic(out / TIMESERIES, lambda p: ts.to_parquet(p, index=False))
+        run_id = summary["run_id"]
+        ts = _merge(out / TIMESERIES, pd.DataFrame(rows), run_id)
+        sm = _merge(out / SUMMARY, pd.DataFrame([summary]), run_id)
+        if len(ts.columns):  # a run that failed before its first sample has no rows
+            _atomic(out / TIMESERIES, lambda p: ts.to_parquet(p, index=False))
         _atomic(out / SUMMARY, lambda p: sm.to_parquet(p, index=False))
 
 
@@ -114,4 +117,6 @@ def load(out: Path) -> tuple[pd.DataFrame, pd.DataFrame, dict]:
     """(timeseries, summary, meta) of a results folder."""
     out = Path(out)
     meta = json.loads((out / META).read_text()) if (out / META).exists() else {}
-    return pd.read_parquet(out / TIMESERIES), pd.read_parquet(out / SUMMARY), meta
+    ts = (pd.read_parquet(out / TIMESERIES) if (out / TIMESERIES).exists()
+          else pd.DataFrame(columns=["run_id", "t"]))
+    return ts, pd.read_parquet(out / SUMMARY), meta

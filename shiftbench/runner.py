@@ -115,9 +115,11 @@ class Simulation:
         moved, max_shift, self.moved_mask = 0, 0.0, None
         if res.displacement is not None:
             dr = res.displacement
-            if dr.shape != state.pos.shape:
-                raise ValueError(f"shifter {self.shifter.name} returned displacement of shape "
-                                 f"{dr.shape}, expected {state.pos.shape}")
+            if not isinstance(dr, np.ndarray) or dr.shape != state.pos.shape:
+                raise ValueError(f"shifter {self.shifter.name} returned a displacement of shape "
+                                 f"{getattr(dr, 'shape', type(dr).__name__)}, expected {state.pos.shape}")
+            if not np.isfinite(dr).all():
+                raise ValueError(f"shifter {self.shifter.name} returned a non-finite displacement")
             mag2 = dr[0] * dr[0] + dr[1] * dr[1]
             self.moved_mask = mag2 > 0.0
             moved = int(np.count_nonzero(self.moved_mask))
@@ -215,14 +217,14 @@ def warm_up(case, solver, shifter, steps: int = 3) -> float:
 def execute(registry, spec: RunSpec, threads: int, progress: bool = False):
     """Run one spec; returns (timeseries rows, summary row, snapshots).
 
-    ``snapshots`` maps "t<time>/<field>" to arrays at the case's sample instants."""
+    ``snapshots`` maps "t<time>/<field>" to arrays at the case's sample instants. A plugin
+    that raises or returns a bad displacement marks the run ``failed`` (the reason goes
+    into the summary; the rows sampled so far are kept); ``diverged`` means the particle
+    data became non-finite."""
     import numba
 
     numba.set_num_threads(threads)
     case, solver, shifter = build_components(registry, spec)
-    compile_s = warm_up(case, solver, shifter)
-
-    sim = Simulation(case, solver, shifter)
     run_id = spec.run_id(case.dx)
     ident = {"run_id": run_id, "case": spec.case, "shifter": spec.shifter,
              "solver": spec.solver, "dx": case.dx, "repeat": spec.repeat}
@@ -230,8 +232,9 @@ def execute(registry, spec: RunSpec, threads: int, progress: bool = False):
     snapshot_at = {round(t, 9) for t in case.sample_instants}
     rows: list[dict] = []
     snapshots: dict[str, np.ndarray] = {}
-    sample_s = 0.0
+    sample_s = compile_s = 0.0
     status, reason = "completed", ""
+    sim = None
 
     def sample() -> None:
         nonlocal sample_s
@@ -244,6 +247,8 @@ def execute(registry, spec: RunSpec, threads: int, progress: bool = False):
 
     bar = _progress_bar(case.t_end, f"{spec.shifter} dx={case.dx:g}") if progress else None
     try:
+        compile_s = warm_up(case, solver, shifter)
+        sim = Simulation(case, solver, shifter)
         sample()
         for target in targets[1:]:
             sim.advance_to(target, bar.update if bar is not None else None)
@@ -253,19 +258,28 @@ def execute(registry, spec: RunSpec, threads: int, progress: bool = False):
             sample()
             if bar is not None and sim.wall_s > 0:
                 bar.set_postfix_str(f"{sim.step / sim.wall_s:.0f} steps/s", refresh=False)
+    except Exception as exc:  # a broken plugin fails its run, not the suite
+        status = "failed"
+        where = f" at t = {sim.t:g} s" if sim is not None else " before the first step"
+        reason = f"{type(exc).__name__}: {exc}".splitlines()[0][:500] + where
     finally:
         if bar is not None:
             bar.close()
 
-    n = sim.state.n
+    n = sim.state.n if sim is not None else 0
+    steps = sim.step if sim is not None else 0
+    wall = sim.wall_s if sim is not None else 0.0
+    nlist = getattr(solver, "nlist", None)
     summary = {
-        **ident, "n_particles": n, "n_steps": sim.step, "t_end": case.t_end, "t_reached": sim.t,
-        "status": status, "reason": reason, "dt": sim.dt,
-        "wall_s": sim.wall_s, "cpu_s": sim.cpu_s, "compile_s": compile_s,
-        "shift_wall_s": sim.shift_wall_s, "sample_s": sample_s,
-        "particle_steps_per_s": n * sim.step / sim.wall_s if sim.wall_s > 0 else float("nan"),
-        "mean_neighbors": solver.nlist.n_pairs / n if hasattr(solver, "nlist") else float("nan"),
-        "neighbor_builds": getattr(getattr(solver, "nlist", None), "builds", 0),
+        **ident, "n_particles": n, "n_steps": steps, "t_end": case.t_end,
+        "t_reached": sim.t if sim is not None else 0.0, "status": status, "reason": reason,
+        "dt": sim.dt if sim is not None else float("nan"),
+        "wall_s": wall, "cpu_s": sim.cpu_s if sim is not None else 0.0, "compile_s": compile_s,
+        "shift_wall_s": sim.shift_wall_s if sim is not None else 0.0, "sample_s": sample_s,
+        "particle_steps_per_s": n * steps / wall if wall > 0 else float("nan"),
+        "mean_neighbors": nlist.n_pairs / n if nlist is not None and nlist.ptr is not None and n
+        else float("nan"),
+        "neighbor_builds": nlist.builds if nlist is not None else 0,
         "threads": threads, "git_sha": git_sha(), "machine": platform.machine(),
         "cpu_count": os.cpu_count(),
         "params": json.dumps({"case": case.params, "solver": solver.params,

@@ -75,11 +75,12 @@ def test_registry_lookup_and_unknown_name():
         reg.get("shifters", "nope")
 
 
-def test_registry_rejects_duplicates_and_non_classes():
-    with pytest.raises(TypeError, match="registered twice"):
-        _registry(_plugin(Demo), _plugin(Demo))
-    with pytest.raises(TypeError, match="not a named Shifter"):
-        _registry(_plugin(object))
+def test_registry_lists_duplicates_and_non_classes_as_unavailable():
+    reg = _registry(_plugin(Demo), _plugin(Demo))
+    assert reg.names("shifters") == ["demo"]
+    assert "already registered" in reg.unavailable[0].reason
+    reg = _registry(_plugin(object))
+    assert reg.names("shifters") == [] and "not a named Shifter" in reg.unavailable[0].reason
 
 
 def test_builtins_come_through_the_entry_point_group(registry):

@@ -1,0 +1,246 @@
+"""Conformance checks every shifter must pass, for built-ins and third-party plugins alike.
+
+Three ways to run them:
+
+* ``shiftbench check-plugin NAME``: a readable verdict per check;
+* in a plugin package's tests, one line (this module is also a pytest plugin, registered
+  through the ``pytest11`` entry point, which parametrises the class over the registry)::
+
+      from shiftbench.testing import TestShifterConformance  # noqa: F401
+
+  (``pytest --shiftbench-shifter NAME`` restricts it to some shifters);
+* programmatically: ``run_checks(cls)``.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from shiftbench.api import Parameter, ParticleState, ShiftContext, Shifter, ShiftResult
+from shiftbench.neighbors import NeighborList
+
+DX = 0.01
+H_OVER_DX = 1.5
+
+
+# -- small particle sets ------------------------------------------------------------------------
+
+def _lattice(n_side: int = 24, jitter: float = 0.0, seed: int = 0, offset=(0.0, 0.0)):
+    s = (np.arange(n_side) - (n_side - 1) / 2) * DX
+    x, y = np.meshgrid(s, s)
+    pos = np.stack([x.ravel() + offset[0], y.ravel() + offset[1]])
+    if jitter:
+        pos = pos + np.random.default_rng(seed).normal(0.0, jitter * DX, pos.shape)
+    data = np.zeros((5, pos.shape[1]))
+    data[0:2] = pos
+    data[4] = 1000.0
+    return ParticleState(data, np.full(pos.shape[1], 1000.0 * DX * DX))
+
+
+def _case():
+    from shiftbench_cases.oscillating_droplet import OscillatingDroplet
+    return OscillatingDroplet(dx=DX)
+
+
+def _wall_band(state, layers: int = 3) -> np.ndarray:
+    """The outer `layers` lattice layers of a square patch (wider than the 2h support)."""
+    rel = np.abs(state.pos - state.pos.mean(axis=1, keepdims=True))
+    return (rel > rel.max() - (layers - 0.5) * DX).any(axis=0)
+
+
+def _shift(cls, state, step: int = 1) -> ShiftResult:
+    """One call on a lattice patch whose outer three layers are walls (a true interior)."""
+    shifter = cls()
+    shifter.setup(_case(), None)
+    h = H_OVER_DX * DX
+    nl = NeighborList(2 * h, 0.5 * DX).rebuild(state.pos)
+    ctx = ShiftContext(state, nl, h=h, dx=DX, dt=h / 15.0, t=0.0, step=step, c0=15.0,
+                       rho0=1000.0, u_ref=1.0, wall=_wall_band(state))
+    res = shifter.shift(state, ctx)
+    assert isinstance(res, ShiftResult), f"shift() returned {type(res).__name__}, not ShiftResult"
+    return res
+
+
+def _dr(res: ShiftResult, n: int) -> np.ndarray:
+    return np.zeros((2, n)) if res.displacement is None else res.displacement
+
+
+# -- the checks ---------------------------------------------------------------------------------
+
+def check_name(cls):
+    """unique string name, a description"""
+    assert isinstance(cls.name, str) and cls.name.isidentifier(), f"name {cls.name!r} is not an identifier"
+    assert isinstance(cls.description, str) and cls.description, "no one-line description"
+
+
+def check_parameters(cls):
+    """parameters declared with defaults, units and docs"""
+    for key, spec in cls.parameters.items():
+        assert isinstance(spec, Parameter), f"parameter '{key}' is not a shiftbench.Parameter"
+        assert spec.type in (bool, int, float, str), f"parameter '{key}' has type {spec.type}"
+        assert spec.doc, f"parameter '{key}' has no doc"
+        spec.convert(key, spec.default)
+    assert cls().params == {k: p.default for k, p in cls.parameters.items()}
+
+
+def check_output_shapes(cls):
+    """displacement (2, N) float64 or None; flagged (N,) bool or None"""
+    state = _lattice(jitter=0.1)
+    res = _shift(cls, state)
+    if res.displacement is not None:
+        d = res.displacement
+        assert isinstance(d, np.ndarray) and d.shape == (2, state.n), f"displacement shape {d.shape}"
+        assert d.dtype == np.float64, f"displacement dtype {d.dtype}"
+    if res.flagged is not None:
+        assert res.flagged.shape == (state.n,) and res.flagged.dtype == np.bool_, "flagged not (N,) bool"
+    assert isinstance(res.iterations, (int, np.integer)) and res.iterations >= 0
+
+
+def check_finite(cls):
+    """finite displacement on a strongly jittered lattice"""
+    state = _lattice(jitter=0.25, seed=3)
+    assert np.isfinite(_dr(_shift(cls, state), state.n)).all(), "non-finite displacement"
+
+
+def check_zero_on_perfect_lattice(cls):
+    """zero shift on the interior of a perfect lattice"""
+    state = _lattice()
+    d = _dr(_shift(cls, state), state.n)
+    inside = ~_wall_band(state)
+    worst = float(np.hypot(*d[:, inside]).max())
+    assert worst < 1e-9 * DX, f"max |dr| = {worst / DX:.2e} dx inside a perfect lattice"
+
+
+def check_walls_fixed(cls):
+    """wall particles (ShiftContext.wall) are never moved"""
+    state = _lattice(jitter=0.1, seed=5)
+    d = _dr(_shift(cls, state), state.n)
+    assert not np.any(d[:, _wall_band(state)]), "a wall particle was moved"
+
+
+def check_bounded(cls):
+    """|dr| <= 0.5 dx on a jittered lattice (sigma = 0.1 dx)"""
+    state = _lattice(jitter=0.1, seed=1)
+    worst = float(np.hypot(*_dr(_shift(cls, state), state.n)).max())
+    assert worst <= 0.5 * DX, f"max |dr| = {worst / DX:.3f} dx"
+
+
+def check_translation_invariance(cls):
+    """the same shift after translating the particles"""
+    a = _lattice(jitter=0.1, seed=2)
+    b = _lattice(jitter=0.1, seed=2, offset=(3.7, -1.3))
+    da, db = _dr(_shift(cls, a), a.n), _dr(_shift(cls, b), b.n)
+    diff = float(np.abs(da - db).max())
+    assert diff < 1e-6 * DX, f"shift changes by {diff / DX:.2e} dx under translation"
+
+
+def check_deterministic(cls):
+    """bitwise the same result twice with one thread"""
+    import numba
+    before = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        state = _lattice(jitter=0.1, seed=4)
+        d1, d2 = _dr(_shift(cls, state), state.n), _dr(_shift(cls, state), state.n)
+    finally:
+        numba.set_num_threads(before)
+    assert np.array_equal(d1, d2), "two calls on the same state differ"
+
+
+def check_no_shifting_is_zero(cls):
+    """no_shifting returns exactly zero (other shifters: not applicable)"""
+    if cls.name != "no_shifting":
+        return "not applicable"
+    state = _lattice(jitter=0.25)
+    assert not np.any(_dr(_shift(cls, state), state.n)), "no_shifting moved particles"
+
+
+def check_droplet_steps(cls):
+    """ten droplet steps at dx = 0.1 m without NaN"""
+    from shiftbench.registry import load
+    from shiftbench.runner import Simulation
+    registry = load()
+    case = registry.get("cases", "oscillating_droplet")(dx=0.1)
+    sim = Simulation(case, registry.get("solvers", "wcsph")(), cls())
+    for _ in range(10):
+        sim.advance(sim.dt)
+    assert sim.finite(), "non-finite particle data after ten steps"
+    assert math.isfinite(sim.max_shift) and sim.max_shift < 0.5 * case.dx
+
+
+CHECKS = [check_name, check_parameters, check_output_shapes, check_finite,
+          check_zero_on_perfect_lattice, check_walls_fixed, check_bounded, check_translation_invariance,
+          check_deterministic, check_no_shifting_is_zero, check_droplet_steps]
+
+
+def run_checks(cls: type[Shifter]) -> list[tuple[str, str, str]]:
+    """(check, verdict, detail) for every check; verdict is PASS, FAIL, ERROR or N/A."""
+    out = []
+    for check in CHECKS:
+        label = check.__name__.removeprefix("check_")
+        try:
+            note = check(cls)
+        except AssertionError as exc:
+            out.append((label, "FAIL", str(exc)))
+        except Exception as exc:  # noqa: BLE001 - a broken plugin is a verdict, not a crash
+            out.append((label, "ERROR", f"{type(exc).__name__}: {exc}".splitlines()[0]))
+        else:
+            out.append((label, "N/A" if note == "not applicable" else "PASS", check.__doc__))
+    return out
+
+
+# -- pytest plugin ------------------------------------------------------------------------------
+
+def pytest_addoption(parser):
+    parser.addoption("--shiftbench-shifter", action="append", default=[],
+                     help="run shiftbench's conformance checks on these shifters only")
+
+
+def pytest_generate_tests(metafunc):
+    if "shiftbench_shifter" in metafunc.fixturenames:
+        from shiftbench.registry import load
+        names = metafunc.config.getoption("shiftbench_shifter") or load().names("shifters")
+        metafunc.parametrize("shiftbench_shifter", names)
+
+
+class TestShifterConformance:
+    """Every conformance check, parametrised over the registered shifters."""
+
+    @staticmethod
+    def _cls(name):
+        from shiftbench.registry import load
+        return load().get("shifters", name)
+
+    def test_name(self, shiftbench_shifter):
+        check_name(self._cls(shiftbench_shifter))
+
+    def test_parameters(self, shiftbench_shifter):
+        check_parameters(self._cls(shiftbench_shifter))
+
+    def test_output_shapes(self, shiftbench_shifter):
+        check_output_shapes(self._cls(shiftbench_shifter))
+
+    def test_finite(self, shiftbench_shifter):
+        check_finite(self._cls(shiftbench_shifter))
+
+    def test_zero_on_perfect_lattice(self, shiftbench_shifter):
+        check_zero_on_perfect_lattice(self._cls(shiftbench_shifter))
+
+    def test_walls_fixed(self, shiftbench_shifter):
+        check_walls_fixed(self._cls(shiftbench_shifter))
+
+    def test_bounded(self, shiftbench_shifter):
+        check_bounded(self._cls(shiftbench_shifter))
+
+    def test_translation_invariance(self, shiftbench_shifter):
+        check_translation_invariance(self._cls(shiftbench_shifter))
+
+    def test_deterministic(self, shiftbench_shifter):
+        check_deterministic(self._cls(shiftbench_shifter))
+
+    def test_no_shifting_is_zero(self, shiftbench_shifter):
+        check_no_shifting_is_zero(self._cls(shiftbench_shifter))
+
+    def test_droplet_steps(self, shiftbench_shifter):
+        check_droplet_steps(self._cls(shiftbench_shifter))
