@@ -32,7 +32,7 @@ def shiftbench(*args, path=None, env=None):
 
 def readme_plugin_source() -> str:
     text = README.read_text()
-    return re.search(r"`shiftbench-lind/shiftbench_lind.py`\n\n```python\n(.*?)```", text, re.S).group(1)
+    return re.search(r"`my_plugins/shiftbench_lind.py`:\n\n```python\n(.*?)```", text, re.S).group(1)
 
 
 def test_readme_plugin_is_discovered_through_its_entry_point(tmp_path):

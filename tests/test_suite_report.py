@@ -1,0 +1,80 @@
+"""Suites (TOML run files, resume, --force) and reports built from the tables alone."""
+import subprocess
+import sys
+
+import pandas as pd
+import pytest
+
+from shiftbench import suite
+from shiftbench.api import ParameterError
+
+TINY = """
+name = "tiny"
+case = "oscillating_droplet"
+shifters = ["no_shifting", "delta_plus"]
+repeat = 2
+threads = 1
+default_profile = "tiny"
+[profiles.tiny]
+case = { dx = 0.1, t_end = 0.2 }
+[params]
+delta_plus = { max_shift = 0.01 }
+"""
+
+
+def shiftbench(*args):
+    return subprocess.run([sys.executable, "-m", "shiftbench.cli", *args], capture_output=True,
+                          text=True, timeout=300)
+
+
+def test_builtin_table2_suite_plans_interleaved_runs(registry):
+    spec = suite.load("table2")
+    runs, settings = suite.plan(spec, registry, "paper")
+    assert settings["repeat"] == 3 and runs[0].case_params == {"dx": 0.01, "t_end": 20.0}
+    assert [r.shifter for r in runs[:4]] == ["no_shifting", "delta_plus", "niips", "lniips"]
+    assert [r.repeat for r in runs] == [0] * 4 + [1] * 4 + [2] * 4
+    quick, settings = suite.plan(spec, registry, "quick")
+    assert quick[0].case_params["dx"] == 0.05 and settings["repeat"] == 2
+
+
+def test_bad_suites_are_clear_errors(tmp_path, registry):
+    with pytest.raises(ParameterError, match="unknown suite 'nope'"):
+        suite.load("nope")
+    bad = tmp_path / "bad.toml"
+    bad.write_text('case = "oscillating_droplet"\nshifters = ["no_shifting"]\nrepet = 2\n')
+    with pytest.raises(ParameterError, match="unknown key 'repet'"):
+        suite.load(str(bad))
+    bad.write_text('case = "oscillating_droplet"\nshifters = ["magic"]\n')
+    with pytest.raises(ParameterError, match="unknown shifter 'magic'"):
+        suite.plan(suite.load(str(bad)), registry)
+
+
+def test_suite_resumes_and_reports(tmp_path):
+    run_file = tmp_path / "tiny.toml"
+    run_file.write_text(TINY)
+    out = tmp_path / "res"
+    first = shiftbench("suite", str(run_file), "--output", str(out))
+    assert first.returncode == 0, first.stderr
+    assert "4 run(s) done, 0 kept" in first.stdout
+    sm = pd.read_parquet(out / "summary.parquet")
+    assert sorted(sm.shifter) == ["delta_plus", "delta_plus", "no_shifting", "no_shifting"]
+    again = shiftbench("suite", str(run_file), "--output", str(out), "--shifter", "no_shifting",
+                       "--shifter", "lniips", "--no-report")
+    assert "2 run(s) done, 2 kept" in again.stdout, again.stdout
+    forced = shiftbench("suite", str(run_file), "--output", str(out), "--force", "--repeat", "1",
+                        "--no-report")
+    assert "2 run(s) done, 0 kept" in forced.stdout
+    report = out / "report"
+    for name in ("table2.md", "table2.csv", "accuracy.md", "accuracy.csv", "index.md",
+                 "fig1_semi_axes.png", "fig2_energies.pdf", "fig5_energy_error.png",
+                 "fig6_flagged_fraction.png"):
+        assert (report / name).exists(), name
+    t2 = pd.read_csv(report / "table2.csv")
+    assert t2.loc[t2.label == "no_shifting", "relative_cpu"].item() == pytest.approx(1.0)
+    assert "delta_plus[max_shift=0.01]" in set(t2.label)
+    # the report is rebuilt from the tables alone, into another folder
+    rebuilt = shiftbench("report", str(out), "--output", str(tmp_path / "rep2"))
+    assert rebuilt.returncode == 0, rebuilt.stderr
+    acc = pd.read_csv(tmp_path / "rep2" / "accuracy.csv")
+    assert set(acc.label) == {"no_shifting", "delta_plus[max_shift=0.01]", "lniips"}
+    assert shiftbench("report", str(tmp_path)).returncode == 2
