@@ -8,20 +8,26 @@ and returned by plugins are (2, N) arrays (row 0 = x component).
 """
 from __future__ import annotations
 
+import contextlib
 import math
+import time
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import numpy as np
 
 __all__ = [
-    "Parameter", "ParameterError", "Component", "ParticleState", "ShiftContext",
+    "Parameter", "ParameterError", "Diverged", "Component", "ParticleState", "ShiftContext",
     "ShiftResult", "Shifter", "Case", "Solver",
 ]
 
 
 class ParameterError(ValueError):
     """A parameter value or name that cannot be accepted (message is one line)."""
+
+
+class Diverged(FloatingPointError):
+    """The particle state became unusable (non-finite or collapsed); the run is 'diverged'."""
 
 
 _BOOL_WORDS = {"true": True, "1": True, "yes": True, "on": True,
@@ -189,6 +195,17 @@ class ShiftContext:
         self.h, self.dx, self.dt, self.t, self.step = h, dx, dt, t, step
         self.c0, self.rho0, self.u_ref = c0, rho0, u_ref
         self._surface: dict = {}
+        #: seconds per named phase of this step's shifting (summed per run by the runner)
+        self.timings: dict[str, float] = {}
+
+    @contextlib.contextmanager
+    def timer(self, phase: str):
+        """``with ctx.timer("assembly"): ...`` adds the block's wall time to ``timings``."""
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.timings[phase] = self.timings.get(phase, 0.0) + time.perf_counter() - t0
 
     def surface(self, method: str = "marrone"):
         """:class:`shiftbench.sph.surface.SurfaceInfo` at the current positions.
@@ -197,7 +214,8 @@ class ShiftContext:
         """
         if method not in self._surface:
             from shiftbench.sph.surface import detect_surface
-            self._surface[method] = detect_surface(self.state, self.neighbors, self.h, method)
+            with self.timer("surface_detection"):
+                self._surface[method] = detect_surface(self.state, self.neighbors, self.h, method)
         return self._surface[method]
 
 

@@ -299,7 +299,7 @@ class ImplicitShifter(Shifter):
         err = err_before
         while rows.size and err > self.threshold and outer < self.max_outer and \
                 np.sqrt((s * s).sum(axis=0)).max(initial=0.0) < cap * (1 - 1e-12):
-            d = self._solve(x, vol[rows], nl, h, rows, g)
+            d = self._solve(x, vol[rows], nl, h, rows, g, ctx)
             if np.isfinite(cap):
                 lam = increment_scale(s, d, cap)
                 d *= lam if self.cap_mode == "particle" else lam.min()
@@ -335,14 +335,16 @@ class ImplicitShifter(Shifter):
         flag_with_neighbours(x[0], x[1], nl.ptr, nl.idx, h, trigger, excluded, out)
         return np.flatnonzero(out)
 
-    def _solve(self, x, vol_rows, nl, h, rows, g):
+    def _solve(self, x, vol_rows, nl, h, rows, g, ctx):
         """d (2, m) with K d = -grad C on rows (CG), or the diagonal update."""
         if self.diagonal:
             self._last_iters, self._last_residual = 0, 0.0
             return -self.omega * g / (-kernels.d2w(0.0, h) * vol_rows)
-        indptr, indices, data = assemble(x, nl, h, rows)
-        y, it, res = cg(indptr, indices, data, np.ascontiguousarray(-g.T), self.cg_rtol,
-                        self.cg_maxiter)
+        with ctx.timer("implicit_assembly"):
+            indptr, indices, data = assemble(x, nl, h, rows)
+        with ctx.timer("implicit_solve"):
+            y, it, res = cg(indptr, indices, data, np.ascontiguousarray(-g.T), self.cg_rtol,
+                            self.cg_maxiter)
         self._last_iters, self._last_residual = it, res
         return y.T / vol_rows
 

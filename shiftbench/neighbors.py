@@ -10,6 +10,11 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from shiftbench.api import Diverged
+
+#: a list with more pairs than this per particle means the particles have collapsed
+MAX_MEAN_NEIGHBORS = 400
+
 
 @njit(cache=True)
 def _bin_particles(x, y, cell):
@@ -87,6 +92,22 @@ def max_displacement(pos, ref):
     return math.sqrt(best.max()) if n > 0 else 0.0
 
 
+@njit(cache=True, parallel=True)
+def count_within(x, y, ptr, idx, radius):
+    """Number of listed pairs (i, j) closer than radius (each ordered pair once)."""
+    n = x.shape[0]
+    counts = np.zeros(n, np.int64)
+    r2 = radius * radius
+    for i in prange(n):
+        c = 0
+        for k in range(ptr[i], ptr[i + 1]):
+            j = idx[k]
+            if (x[i] - x[j]) ** 2 + (y[i] - y[j]) ** 2 < r2:
+                c += 1
+        counts[i] = c
+    return counts.sum()
+
+
 class NeighborList:
     """CSR neighbour list with a Verlet skin.
 
@@ -108,7 +129,16 @@ class NeighborList:
         return self
 
     def rebuild(self, pos: np.ndarray) -> "NeighborList":
+        if not np.isfinite(pos).all():
+            raise Diverged("non-finite particle positions")
+        lo, hi = pos.min(axis=1), pos.max(axis=1)
+        cells = np.prod((hi - lo) / (self.support + self.skin) + 1.0)
+        if cells > 64 * pos.shape[1] + 1e6:  # particles flung far apart: the grid would explode
+            raise Diverged(f"particles spread over {cells:.3g} cells")
         self.ptr, self.idx = build_csr(pos[0], pos[1], self.support + self.skin)
+        if self.ptr[-1] > MAX_MEAN_NEIGHBORS * pos.shape[1]:
+            raise Diverged(f"particles clustered: {self.ptr[-1] / pos.shape[1]:.0f} neighbours "
+                           "per particle on average")
         self._ref = pos.copy()
         self.builds += 1
         return self

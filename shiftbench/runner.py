@@ -22,7 +22,8 @@ from typing import Any
 import numpy as np
 
 import shiftbench
-from shiftbench.api import ParameterError, ShiftContext
+from shiftbench.api import Diverged, ParameterError, ShiftContext
+from shiftbench.neighbors import count_within
 from shiftbench.sph.field_correction import taylor_correct
 
 #: a sample instant counts as reached when closer than this fraction of a step
@@ -100,6 +101,8 @@ class Simulation:
         self.max_shift = 0.0        # max |dr| of the last step [m]
         self.moved_sum = 0.0        # sum of moved fractions since the last sample
         self.steps_since_sample = 0
+        self.shift_phases: dict[str, float] = {}  # ShiftContext timers summed over the run
+        self.neighbors_2h: list[float] = []       # mean neighbours within 2h, at each sample
 
     def advance(self, dt: float) -> None:
         state = self.state
@@ -107,6 +110,8 @@ class Simulation:
         self.solver.step(state, dt)
         self.t += dt
         self.step += 1
+        if not np.isfinite(state.data).all():
+            raise Diverged("non-finite particle data after the solver step")
         w1 = time.perf_counter()
         ctx = ShiftContext(state, self.solver.neighbors(state), h=self.case.h, dx=self.case.dx,
                            dt=dt, t=self.t, step=self.step, c0=self.case.c0,
@@ -128,6 +133,8 @@ class Simulation:
                 taylor_correct(state, ctx, dr)
             state.data[0:2] += dr
         w2 = time.perf_counter()
+        for phase, seconds in ctx.timings.items():
+            self.shift_phases[phase] = self.shift_phases.get(phase, 0.0) + seconds
         self.wall_s += w2 - w0
         self.shift_wall_s += w2 - w1
         self.cpu_s += time.process_time() - c0
@@ -154,6 +161,8 @@ class Simulation:
                                step=self.step, c0=self.case.c0, rho0=self.case.rho0,
                                u_ref=self.case.U).surface()
         self._sample_surface = surface
+        self.neighbors_2h.append(count_within(state.data[0], state.data[1], nl.ptr, nl.idx,
+                                              2.0 * h) / state.n)
         hg = h * np.hypot(surface.gradc[0], surface.gradc[1])
         not_fs = ~surface.free_surface
         deep = not_fs & ~surface.near
@@ -258,6 +267,9 @@ def execute(registry, spec: RunSpec, threads: int, progress: bool = False):
             sample()
             if bar is not None and sim.wall_s > 0:
                 bar.set_postfix_str(f"{sim.step / sim.wall_s:.0f} steps/s", refresh=False)
+    except Diverged as exc:
+        status = "diverged"
+        reason = f"{exc} at t = {sim.t:g} s" if sim is not None else str(exc)
     except Exception as exc:  # a broken plugin fails its run, not the suite
         status = "failed"
         where = f" at t = {sim.t:g} s" if sim is not None else " before the first step"
@@ -270,6 +282,12 @@ def execute(registry, spec: RunSpec, threads: int, progress: bool = False):
     steps = sim.step if sim is not None else 0
     wall = sim.wall_s if sim is not None else 0.0
     nlist = getattr(solver, "nlist", None)
+    nb2h = float(np.mean(sim.neighbors_2h)) if sim is not None and sim.neighbors_2h else float("nan")
+    solver_phases = dict(getattr(solver, "timings", {}))
+    phases = {f"phase_{k}_s": v for k, v in solver_phases.items()}
+    if sim is not None:
+        phases["phase_rk4_update_s"] = sim.wall_s - sim.shift_wall_s - sum(solver_phases.values())
+        phases.update({f"phase_shift_{k}_s": v for k, v in sim.shift_phases.items()})
     summary = {
         **ident, "n_particles": n, "n_steps": steps, "t_end": case.t_end,
         "t_reached": sim.t if sim is not None else 0.0, "status": status, "reason": reason,
@@ -277,13 +295,18 @@ def execute(registry, spec: RunSpec, threads: int, progress: bool = False):
         "wall_s": wall, "cpu_s": sim.cpu_s if sim is not None else 0.0, "compile_s": compile_s,
         "shift_wall_s": sim.shift_wall_s if sim is not None else 0.0, "sample_s": sample_s,
         "particle_steps_per_s": n * steps / wall if wall > 0 else float("nan"),
-        "mean_neighbors": nlist.n_pairs / n if nlist is not None and nlist.ptr is not None and n
+        # pairs within 2h, each particle's neighbours once per right-hand-side evaluation
+        "pair_interactions_per_s": nb2h * n * solver.rhs_evaluations() * steps / wall
+        if wall > 0 else float("nan"),
+        "mean_neighbors_2h": nb2h,
+        "mean_neighbors_listed": nlist.n_pairs / n if nlist is not None and nlist.ptr is not None and n
         else float("nan"),
         "neighbor_builds": nlist.builds if nlist is not None else 0,
         "threads": threads, "git_sha": git_sha(), "machine": platform.machine(),
         "cpu_count": os.cpu_count(),
         "params": json.dumps({"case": case.params, "solver": solver.params,
                               "shifter": shifter.params, "sample_dt": spec.sample_dt}),
+        **phases,
         **{f"version_{k}": v for k, v in versions().items()},
     }
     return rows, summary, snapshots

@@ -1,5 +1,6 @@
 """The command line, run as a user would: exit codes, one-line errors, the tables."""
 import json
+import re
 import subprocess
 import sys
 
@@ -26,8 +27,8 @@ def shiftbench(*args):
 def test_list_shows_builtins_with_origin():
     out = shiftbench("list", "-v")
     assert out.returncode == 0
-    assert "no_shifting  [built-in]" in out.stdout
-    assert "oscillating_droplet  [built-in]" in out.stdout
+    assert re.search(r"no_shifting\s+\[built-in\]", out.stdout)
+    assert re.search(r"oscillating_droplet\s+\[built-in\]", out.stdout)
     assert "cfl = 1.0 [-]" in out.stdout
 
 

@@ -64,3 +64,21 @@ def test_neighbour_search_equals_brute_force(seed):
     for i in range(n):
         expected = np.flatnonzero(d2[i] < radius ** 2)
         np.testing.assert_array_equal(np.sort(idx[ptr[i]:ptr[i + 1]]), expected)
+
+
+def test_neighbour_list_refuses_broken_states():
+    from shiftbench.api import Diverged
+    from shiftbench.neighbors import NeighborList
+    pos = np.random.default_rng(0).random((2, 50))
+    nl = NeighborList(0.1, 0.01)
+    nl.rebuild(pos)
+    bad = pos.copy()
+    bad[0, 3] = np.nan
+    with pytest.raises(Diverged, match="non-finite"):
+        nl.rebuild(bad)
+    with pytest.raises(Diverged, match="clustered"):
+        nl.rebuild(np.zeros((2, 1000)) + 1e-9 * np.random.default_rng(1).random((2, 1000)))
+    far = pos.copy()
+    far[0, 0] = 1e9
+    with pytest.raises(Diverged, match="spread"):
+        nl.rebuild(far)

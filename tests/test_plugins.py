@@ -103,13 +103,19 @@ def test_failing_plugin_fails_its_run_only(tmp_path):
             description = "returns (N, 2)"
             def shift(self, state, ctx):
                 return ShiftResult(displacement=np.zeros((state.n, 2)))
+        class Collapse(Shifter):
+            name = "collapse"
+            description = "pulls every particle to the centre"
+            def shift(self, state, ctx):
+                return ShiftResult(displacement=-state.pos.copy())
         @hookimpl
         def shiftbench_register_shifters():
-            return [Explodes, WrongShape]
+            return [Explodes, WrongShape, Collapse]
     '''))
     out = shiftbench("run", "oscillating_droplet", "--plugins-dir", str(tmp_path), "--shifter",
                      "no_shifting", "--shifter", "explodes", "--shifter", "wrong_shape",
-                     "--shifter", "delta_plus", "--dx", "0.05", "--t-end", "0.05",
+                     "--shifter", "collapse", "--shifter", "delta_plus", "--dx", "0.05",
+                     "--t-end", "0.05",
                      "--output", str(tmp_path / "r"), "--quiet")
     assert out.returncode == 0, out.stderr
     sm = pd.read_parquet(tmp_path / "r" / "summary.parquet").set_index("shifter")
@@ -118,6 +124,7 @@ def test_failing_plugin_fails_its_run_only(tmp_path):
     assert sm.loc["explodes", "status"] == "failed"
     assert "RuntimeError: kaboom at t = " in sm.loc["explodes", "reason"]
     assert sm.loc["wrong_shape", "status"] == "failed" and "shape" in sm.loc["wrong_shape", "reason"]
+    assert sm.loc["collapse", "status"] == "diverged", sm.loc["collapse", "reason"]
     ts = pd.read_parquet(tmp_path / "r" / "timeseries.parquet")
     assert set(ts.shifter) >= {"no_shifting", "explodes", "delta_plus"}
 

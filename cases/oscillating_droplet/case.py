@@ -112,7 +112,8 @@ class OscillatingDroplet(Case):
         m, d = state.mass, state.data
         ek = 0.5 * float(np.dot(m, d[2] ** 2 + d[3] ** 2))
         ep = 0.5 * self.Omega ** 2 * float(np.dot(m, d[0] ** 2 + d[1] ** 2))
-        ec = float(np.dot(m, self.eos.energy(d[4])))
+        with np.errstate(invalid="ignore", divide="ignore"):  # a diverged state gives NaN
+            ec = float(np.dot(m, self.eos.energy(d[4])))
         return ek, ep, ec
 
     def semi_axes(self, state: ParticleState) -> tuple[float, float, float, float]:

@@ -7,6 +7,7 @@ RK4 with dt = CFL h / c0. Hot loops are numba; a step allocates only the
 body-force array.
 """
 import math
+from time import perf_counter
 
 import numpy as np
 from numba import njit, prange
@@ -164,6 +165,8 @@ class WCSPH(Solver):
         self._k = np.empty_like(state.data)
         self._p = np.empty(n)
         self._vol = np.empty(n)
+        #: wall seconds per phase, summed over the run (the runner puts them in the summary)
+        self.timings = {"neighbor_search": 0.0, "density_gradient_pass": 0.0, "rate_pass": 0.0}
         self._grho = np.empty((2, n))
 
     def time_step(self) -> float:
@@ -177,12 +180,20 @@ class WCSPH(Solver):
 
     def rates(self, data, mass, out) -> np.ndarray:
         """d(x, y, u, v, rho)/dt at the state ``data`` (5, N), body force included."""
+        t0 = perf_counter()
         nl = self.nlist.update(data[0:2])
+        t1 = perf_counter()
         _pressure_and_density_gradient(data, mass, nl.ptr, nl.idx, self.h, self.c0, self.rho0,
                                        self.eos == "tait", self._p, self._vol, self._grho)
+        t2 = perf_counter()
         _rates(data, self._vol, nl.ptr, nl.idx, self.h, self.c0, self.rho0, self.alpha, self.delta,
                self.viscosity == "monaghan", self._p, self._grho, out)
         out[2:4] += self.case.body_force(data[0:2])
+        t3 = perf_counter()
+        tm = self.timings
+        tm["neighbor_search"] += t1 - t0
+        tm["density_gradient_pass"] += t2 - t1
+        tm["rate_pass"] += t3 - t2
         return out
 
     def step(self, state, dt: float) -> None:
