@@ -104,7 +104,24 @@ def table2(sm: pd.DataFrame, labels: pd.Series) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def phase_table(sm: pd.DataFrame, labels: pd.Series) -> pd.DataFrame:
+    """Median milliseconds per step of each timed phase, per method and dx."""
+    sm = sm.assign(label=labels.values)
+    cols = [c for c in sm.columns if c.startswith("phase_") and c.endswith("_s")]
+    rows = []
+    for (dx, label), g in sm[sm["status"] == "completed"].groupby(["dx", "label"], sort=False):
+        per_step = g[cols].div(g["n_steps"], axis=0).median() * 1e3
+        rows.append({"dx": dx, "label": label,
+                     **{c[len("phase_"):-2]: per_step[c] for c in cols if per_step[c] == per_step[c]},
+                     "total": (g["wall_s"] / g["n_steps"]).median() * 1e3,
+                     "pair_interactions_per_s": g["pair_interactions_per_s"].median()
+                     if "pair_interactions_per_s" in g else np.nan})
+    return pd.DataFrame(rows)
+
+
 def _markdown(df: pd.DataFrame, percent: tuple[str, ...] = (), digits: int = 3) -> str:
+    if df.empty:
+        return "(nothing to show: no completed runs with a no_shifting reference at the same dx)\n"
     cols = list(df.columns)
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for _, r in df.iterrows():
@@ -252,10 +269,14 @@ def build(results_dir: Path, out: Path | None = None, registry=None, command: st
         "# Accuracy (oscillating droplet)\n\nErrors at tU/R = 15.687 s and 20 s; paper (L-NIIPS, "
         "dx = 0.01): axis errors 2.2 % / 2.4 %, 43 % less dissipation than delta_plus.\n\n"
         + _markdown(acc[show], pct))
+    phases = phase_table(sm, labels)
+    phases.to_csv(out / "phases.csv", index=False)
     (out / "table2.md").write_text(
         "# Table II: relative CPU time\n\nMedian over repetitions of cpu_s / cpu_s(no_shifting) "
         "at the same dx (min–max in the spread columns); numba compilation excluded and shown "
-        "apart.\n\n" + _markdown(t2))
+        "apart. Paper: No-Shifting 1.0, L-NIIPS 1.36, Explicit 1.10.\n\n" + _markdown(t2)
+        + "\n## Where the time goes (ms per step, median over repetitions)\n\n"
+        + _markdown(phases))
     labels_by_run = dict(zip(sm["run_id"], labels))
     figs = _figures(ts, labels_by_run, out) + _particle_figures(results_dir, sm, labels_by_run, out)
     (out / "index.md").write_text(
