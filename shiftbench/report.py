@@ -137,6 +137,30 @@ def _markdown(df: pd.DataFrame, percent: tuple[str, ...] = (), digits: int = 3) 
     return "\n".join(lines) + "\n"
 
 
+def _accuracy_markdown(acc: pd.DataFrame) -> str:
+    if acc.empty:
+        return "(no runs)\n"
+
+    def p(v, signed=False):
+        return "–" if pd.isna(v) else (f"{100 * v:+.2f} %" if signed else f"{100 * v:.2f} %")
+
+    lines = ["| dx | method | status | err a | err b | energy err | area err | volume err | "
+             "dissipation vs delta_plus | flagged mean / max | rel. CPU |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for (dx, label), g in acc.groupby(["dx", "label"], sort=False):
+        r = g.iloc[0]
+        lines.append(
+            f"| {dx:g} | `{label}` | {'/'.join(sorted(set(g['status'])))} | "
+            f"{p(r['axis_error_a_15.687'])} ({p(r['axis_error_a_extent_15.687'])}) | "
+            f"{p(r['axis_error_b_15.687'])} ({p(r['axis_error_b_extent_15.687'])}) | "
+            f"{p(r['energy_error_20'], True)} | {p(r['area_error_20'], True)} | "
+            f"{p(r['volume_error_20'], True)} | "
+            f"{p(r['dissipation_improvement_vs_delta_plus'], True)} | "
+            f"{p(r['flagged_mean'])} / {p(r['flagged_max'])} | {g['relative_cpu'].median():.2f} |")
+    lines.append("| 0.01 | paper: L-NIIPS | | 2.2 % | 2.4 % | | | | +43 % | < 7 % | 1.36 |")
+    return "\n".join(lines) + "\n"
+
+
 def _figures(ts: pd.DataFrame, labels: dict, out: Path) -> list[str]:
     import matplotlib
     matplotlib.use("Agg")
@@ -151,7 +175,13 @@ def _figures(ts: pd.DataFrame, labels: dict, out: Path) -> list[str]:
         plt.close(fig)
         written.append(name)
 
-    runs = [(rid, g.sort_values("t")) for rid, g in ts.groupby("run_id", sort=False)]
+    # one curve per method and dx: repetitions give the same physics
+    runs, seen = [], set()
+    for rid, g in ts.groupby("run_id", sort=False):
+        key = (labels[rid], g["dx"].iloc[0])
+        if key not in seen:
+            seen.add(key)
+            runs.append((rid, g.sort_values("t")))
     exact = max(runs, key=lambda r: r[1]["t"].max())[1] if runs else None
 
     fig, ax = plt.subplots(figsize=(8, 4.5))
@@ -261,14 +291,13 @@ def build(results_dir: Path, out: Path | None = None, registry=None, command: st
     t2 = table2(sm, labels)
     acc.to_csv(out / "accuracy.csv", index=False)
     t2.to_csv(out / "table2.csv", index=False)
-    pct = ("axis_error_a_15.687", "axis_error_b_15.687", "axis_error_a_extent_15.687",
-           "axis_error_b_extent_15.687", "energy_error_20", "area_error_20", "volume_error_20",
-           "flagged_mean", "flagged_max", "dissipation_improvement_vs_delta_plus")
-    show = [c for c in acc.columns if c not in ("run_id", "shifter", "n_particles", "status")]
     (out / "accuracy.md").write_text(
-        "# Accuracy (oscillating droplet)\n\nErrors at tU/R = 15.687 s and 20 s; paper (L-NIIPS, "
-        "dx = 0.01): axis errors 2.2 % / 2.4 %, 43 % less dissipation than delta_plus.\n\n"
-        + _markdown(acc[show], pct))
+        "# Accuracy (oscillating droplet)\n\nOne row per method and dx (repetitions give the same "
+        "numbers; CPU is their median). Axis errors |a - a_exact| / a_exact at tU/R = 15.687 s "
+        "from second moments (extent + dx/2 in brackets); energy, area and volume errors signed, "
+        "at 20 s; dissipation improvement = 1 - |energy error| / |energy error of delta_plus|. "
+        "Paper (L-NIIPS, dx = 0.01): axis errors 2.2 % / 2.4 %, 43 % less dissipation than "
+        "Explicit, < 7 % of particles in the linear system.\n\n" + _accuracy_markdown(acc))
     phases = phase_table(sm, labels)
     phases.to_csv(out / "phases.csv", index=False)
     (out / "table2.md").write_text(
@@ -278,6 +307,8 @@ def build(results_dir: Path, out: Path | None = None, registry=None, command: st
         + "\n## Where the time goes (ms per step, median over repetitions)\n\n"
         + _markdown(phases))
     labels_by_run = dict(zip(sm["run_id"], labels))
+    if sm["dx"].nunique() > 1:
+        labels_by_run = {rid: f"{lab} dx={dx:g}" for rid, lab, dx in zip(sm["run_id"], labels, sm["dx"])}
     figs = _figures(ts, labels_by_run, out) + _particle_figures(results_dir, sm, labels_by_run, out)
     (out / "index.md").write_text(
         "# shiftbench report\n\n"
