@@ -7,6 +7,7 @@ T_i = x_i + h n_i decides. ``lambda``: the cheaper lambda-only rule,
 surface iff lambda < 0.55.
 Normals: n_i = -L_i grad C_i / |L_i grad C_i| (outward unit vector).
 """
+import functools
 import math
 from dataclasses import dataclass
 
@@ -31,7 +32,16 @@ class SurfaceInfo:
     c: np.ndarray             #: (N,) concentration C_i
     gradc: np.ndarray         #: (2, N) grad C_i [1/m]
     lmat: np.ndarray          #: (3, N) L_i = M_i^{-1} as (xx, xy, yy)
-    near: np.ndarray          #: bool (N,) not free-surface, but within 2h of a free-surface particle
+    _where: tuple = ()        #: (x, y, ptr, idx, h) for the lazily computed ``near``
+
+    @functools.cached_property
+    def near(self) -> np.ndarray:
+        """bool (N,): not free-surface, but within 2h of a free-surface particle (one
+        neighbour sweep, done only when asked for)."""
+        x, y, ptr, idx, h = self._where
+        out = np.empty(x.shape[0], np.bool_)
+        near_surface(x, y, ptr, idx, h, self.free_surface, out)
+        return out
 
 
 @njit(cache=True, parallel=True)
@@ -112,6 +122,5 @@ def detect_surface(state, neighbors, h, method="marrone") -> SurfaceInfo:
         marrone_scan(state.data[0], state.data[1], neighbors.ptr, neighbors.idx, h, lam, normal, fs)
     else:
         fs = lam < LAMBDA_ONLY_SURFACE
-    near = np.empty(state.n, np.bool_)
-    near_surface(state.data[0], state.data[1], neighbors.ptr, neighbors.idx, h, fs, near)
-    return SurfaceInfo(fs, normal, lam, c, gradc, lmat, near)
+    return SurfaceInfo(fs, normal, lam, c, gradc, lmat,
+                       (state.data[0], state.data[1], neighbors.ptr, neighbors.idx, h))
