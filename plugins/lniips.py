@@ -5,9 +5,13 @@ Particles with h |grad C_i| > threshold and their neighbours within 2h are flagg
 on the flagged set only, and the error is re-evaluated only there. Rebuilding the
 flagged set after every outer iteration is an option (``rebuild``, off: the paper
 flags once per call).
+
+Default free-surface treatment: ``reference`` (physics.md 2.9 c), chosen by the study in
+cases/oscillating_droplet/README.md as the variant closest to the paper's claims; the
+paper-literal reading is ``free_surface=literal``.
 """
 from shiftbench import Parameter, hookimpl
-from shiftbench.implicit import ImplicitShifter
+from shiftbench.implicit import FREE_SURFACE_MODES, ImplicitShifter
 
 
 class LNIIPS(ImplicitShifter):
@@ -17,6 +21,10 @@ class LNIIPS(ImplicitShifter):
     description = "localized NIIPS (Algorithm 1): solve only on flagged particles and neighbours"
     localized = True
     parameters = {**ImplicitShifter.parameters,
+                  "free_surface": Parameter("reference", "-",
+                                            "free-surface treatment (physics.md 2.9; study in "
+                                            "cases/oscillating_droplet/README.md)",
+                                            choices=FREE_SURFACE_MODES),
                   "rebuild": Parameter(False, "-", "re-flag after every outer iteration")}
 
 
