@@ -59,7 +59,8 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--quiet", action="store_true", help="no progress bar or run lines")
 
     su = add("suite", help="run a suite (built-in name or TOML run file), then report")
-    su.add_argument("suite", help="suite name (table2) or path of a .toml run file")
+    su.add_argument("suite", nargs="?", help="suite name (table2) or path of a .toml run file")
+    su.add_argument("--config", metavar="FILE", help="the suite's TOML run file (instead of SUITE)")
     prof = su.add_mutually_exclusive_group()
     prof.add_argument("--quick", dest="profile", action="store_const", const="quick",
                       help="coarse profile, a few minutes on 2 cores (default)")
@@ -226,6 +227,9 @@ def _cmd_run(args, registry) -> int:
 
 def _cmd_suite(args, registry) -> int:
     from shiftbench import suite as suites
+    if (args.suite is None) == (args.config is None):
+        raise UsageError("give a suite name (e.g. table2) or --config FILE, not both")
+    args.suite = args.suite or args.config
     definition = suites.load(args.suite)
     if args.repeat is not None and args.repeat < 1:
         raise UsageError(f"--repeat must be >= 1, got {args.repeat}")

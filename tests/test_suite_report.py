@@ -53,7 +53,7 @@ def test_suite_resumes_and_reports(tmp_path):
     run_file = tmp_path / "tiny.toml"
     run_file.write_text(TINY)
     out = tmp_path / "res"
-    first = shiftbench("suite", str(run_file), "--output", str(out))
+    first = shiftbench("suite", "--config", str(run_file), "--output", str(out))
     assert first.returncode == 0, first.stderr
     assert "4 run(s) done, 0 kept" in first.stdout
     sm = pd.read_parquet(out / "summary.parquet")
@@ -78,3 +78,4 @@ def test_suite_resumes_and_reports(tmp_path):
     acc = pd.read_csv(tmp_path / "rep2" / "accuracy.csv")
     assert set(acc.label) == {"no_shifting", "delta_plus[max_shift=0.01]", "lniips"}
     assert shiftbench("report", str(tmp_path)).returncode == 2
+    assert shiftbench("suite").returncode == 2
