@@ -30,47 +30,11 @@ from numba import njit, prange
 from shiftbench import kernels
 from shiftbench.api import Parameter, Shifter, ShiftResult
 from shiftbench.sph.field_correction import TAYLOR_CORRECTION
+from shiftbench.sph.kernel_sums import grad_concentration
+from shiftbench.sph.surface import within_support_of
 
 FREE_SURFACE_MODES = ("literal", "project", "band", "reference")
 LAMBDA_BAND = 0.75
-
-# -- kernel sums on a subset of rows ----------------------------------------------------------
-
-
-@njit(cache=True, parallel=True)
-def grad_concentration_rows(x, y, vol, ptr, idx, h, rows, out):
-    """grad C_i = sum_j V_j grad_i W_ij for i in rows; out is (2, len(rows))."""
-    for a in prange(rows.shape[0]):
-        i = rows[a]
-        gx = 0.0
-        gy = 0.0
-        for k in range(ptr[i], ptr[i + 1]):
-            j = idx[k]
-            rx = x[i] - x[j]
-            ry = y[i] - y[j]
-            f = vol[j] * kernels.dw_over_r(math.sqrt(rx * rx + ry * ry), h)
-            gx += f * rx
-            gy += f * ry
-        out[0, a] = gx
-        out[1, a] = gy
-
-
-@njit(cache=True, parallel=True)
-def flag_with_neighbours(x, y, ptr, idx, h, trigger, excluded, out):
-    """out[i] = not excluded[i] and (trigger[i] or some trigger j within 2h) (Algorithm 1, l. 7-11)."""
-    support2 = 4.0 * h * h
-    for i in prange(x.shape[0]):
-        hit = False
-        if not excluded[i]:
-            hit = trigger[i]
-            if not hit:
-                for k in range(ptr[i], ptr[i + 1]):
-                    j = idx[k]
-                    if trigger[j] and (x[i] - x[j]) ** 2 + (y[i] - y[j]) ** 2 < support2:
-                        hit = True
-                        break
-        out[i] = hit
-
 
 # -- assembly and conjugate gradients ---------------------------------------------------------
 
@@ -208,7 +172,7 @@ def half_plane_reference(dx: float, h: float, layers: int = 6) -> np.ndarray:
     nl = NeighborList(2.0 * h, 0.0).rebuild(pos)
     rows = np.flatnonzero((i.ravel() == width // 2) & (j.ravel() < layers))
     g = np.empty((2, rows.shape[0]))
-    grad_concentration_rows(pos[0], pos[1], vol, nl.ptr, nl.idx, h, rows, g)
+    grad_concentration(pos[0], pos[1], vol, nl.ptr, nl.idx, h, rows, g)
     order = np.argsort(j.ravel()[rows])
     return np.abs(g[1, order])
 
@@ -254,7 +218,7 @@ class ImplicitShifter(Shifter):
     def _rhs(self, x, vol, nl, h, rows, surface, near, depth):
         """grad C on rows, with the free-surface mitigation applied."""
         g = np.empty((2, rows.shape[0]))
-        grad_concentration_rows(x[0], x[1], vol, nl.ptr, nl.idx, h, rows, g)
+        grad_concentration(x[0], x[1], vol, nl.ptr, nl.idx, h, rows, g)
         mode = self.free_surface
         if mode == "project":
             sel = near[rows]
@@ -332,7 +296,8 @@ class ImplicitShifter(Shifter):
         trigger = np.zeros(x.shape[1], np.bool_)
         trigger[free[hg_free > self.threshold]] = True
         out = np.empty(x.shape[1], np.bool_)
-        flag_with_neighbours(x[0], x[1], nl.ptr, nl.idx, h, trigger, excluded, out)
+        # Algorithm 1, lines 7-11: the triggers and their neighbours, surface/walls excluded
+        within_support_of(x[0], x[1], nl.ptr, nl.idx, h, trigger, excluded, out)
         return np.flatnonzero(out)
 
     def _solve(self, x, vol_rows, nl, h, rows, g, ctx):

@@ -66,10 +66,11 @@ def concentration_sums(x, y, vol, ptr, idx, h, c, gradc, lmat, lam):
 
 
 @njit(cache=True, parallel=True)
-def grad_concentration(x, y, vol, ptr, idx, h, gradc):
-    """grad C (2, N) only: the inner loop of the iterative shifters."""
-    n = x.shape[0]
-    for i in prange(n):
+def grad_concentration(x, y, vol, ptr, idx, h, rows, out):
+    """grad C_i = sum_j V_j grad_i W_ij for i in rows; out is (2, len(rows)). The inner loop
+    of the iterative shifters, which need it on their active rows only."""
+    for a in prange(rows.shape[0]):
+        i = rows[a]
         gx = 0.0
         gy = 0.0
         for k in range(ptr[i], ptr[i + 1]):
@@ -79,8 +80,8 @@ def grad_concentration(x, y, vol, ptr, idx, h, gradc):
             f = vol[j] * kernels.dw_over_r(math.sqrt(rx * rx + ry * ry), h)
             gx += f * rx
             gy += f * ry
-        gradc[0, i] = gx
-        gradc[1, i] = gy
+        out[0, a] = gx
+        out[1, a] = gy
 
 
 def kernel_sums(state, neighbors, h):

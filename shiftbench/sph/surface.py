@@ -40,7 +40,7 @@ class SurfaceInfo:
         neighbour sweep, done only when asked for)."""
         x, y, ptr, idx, h = self._where
         out = np.empty(x.shape[0], np.bool_)
-        near_surface(x, y, ptr, idx, h, self.free_surface, out)
+        within_support_of(x, y, ptr, idx, h, self.free_surface, self.free_surface, out)
         return out
 
 
@@ -96,17 +96,22 @@ def marrone_scan(x, y, ptr, idx, h, lam, normal, out):
 
 
 @njit(cache=True, parallel=True)
-def near_surface(x, y, ptr, idx, h, free_surface, out):
-    """out[i] = i is not free-surface but has a free-surface particle within 2h."""
+def within_support_of(x, y, ptr, idx, h, trigger, excluded, out):
+    """out[i] = not excluded[i] and (trigger[i] or a trigger particle within 2h of i).
+
+    With trigger = excluded = free surface this is the band next to the surface; L-NIIPS
+    flags its particles with it (NIIPS paper, Algorithm 1)."""
     support2 = 4.0 * h * h
     for i in prange(x.shape[0]):
         hit = False
-        if not free_surface[i]:
-            for k in range(ptr[i], ptr[i + 1]):
-                j = idx[k]
-                if free_surface[j] and (x[i] - x[j]) ** 2 + (y[i] - y[j]) ** 2 < support2:
-                    hit = True
-                    break
+        if not excluded[i]:
+            hit = trigger[i]
+            if not hit:
+                for k in range(ptr[i], ptr[i + 1]):
+                    j = idx[k]
+                    if trigger[j] and (x[i] - x[j]) ** 2 + (y[i] - y[j]) ** 2 < support2:
+                        hit = True
+                        break
         out[i] = hit
 
 
