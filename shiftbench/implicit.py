@@ -250,7 +250,8 @@ class ImplicitShifter(Shifter):
         hg = h * np.hypot(g[0], g[1])
         if self.localized:
             rows = self._flags(x, nl, h, free, hg, excluded)
-            g, hg = g[:, np.searchsorted(free, rows)], hg[np.searchsorted(free, rows)]
+            at = np.searchsorted(free, rows)  # rows is a subset of free, both sorted
+            g, hg = g[:, at], hg[at]
         else:
             rows = free
         err_before = float(hg.max()) if rows.size else 0.0
