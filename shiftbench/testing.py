@@ -204,43 +204,16 @@ def pytest_generate_tests(metafunc):
         metafunc.parametrize("shiftbench_shifter", names)
 
 
+def _as_test(check):
+    def test(self, shiftbench_shifter):
+        from shiftbench.registry import load
+        check(load().get("shifters", shiftbench_shifter))
+    test.__name__ = "test_" + check.__name__.removeprefix("check_")
+    test.__doc__ = check.__doc__
+    return test
+
+
 class TestShifterConformance:
     """Every conformance check, parametrised over the registered shifters."""
 
-    @staticmethod
-    def _cls(name):
-        from shiftbench.registry import load
-        return load().get("shifters", name)
-
-    def test_name(self, shiftbench_shifter):
-        check_name(self._cls(shiftbench_shifter))
-
-    def test_parameters(self, shiftbench_shifter):
-        check_parameters(self._cls(shiftbench_shifter))
-
-    def test_output_shapes(self, shiftbench_shifter):
-        check_output_shapes(self._cls(shiftbench_shifter))
-
-    def test_finite(self, shiftbench_shifter):
-        check_finite(self._cls(shiftbench_shifter))
-
-    def test_zero_on_perfect_lattice(self, shiftbench_shifter):
-        check_zero_on_perfect_lattice(self._cls(shiftbench_shifter))
-
-    def test_walls_fixed(self, shiftbench_shifter):
-        check_walls_fixed(self._cls(shiftbench_shifter))
-
-    def test_bounded(self, shiftbench_shifter):
-        check_bounded(self._cls(shiftbench_shifter))
-
-    def test_translation_invariance(self, shiftbench_shifter):
-        check_translation_invariance(self._cls(shiftbench_shifter))
-
-    def test_deterministic(self, shiftbench_shifter):
-        check_deterministic(self._cls(shiftbench_shifter))
-
-    def test_no_shifting_is_zero(self, shiftbench_shifter):
-        check_no_shifting_is_zero(self._cls(shiftbench_shifter))
-
-    def test_droplet_steps(self, shiftbench_shifter):
-        check_droplet_steps(self._cls(shiftbench_shifter))
+    locals().update({f"test_{c.__name__.removeprefix('check_')}": _as_test(c) for c in CHECKS})
