@@ -254,9 +254,9 @@ class Case(Component):
         """The initial particles; ``eos`` is the solver's equation of state."""
         raise NotImplementedError
 
-    def body_force(self, pos: np.ndarray) -> np.ndarray:
-        """Acceleration [m/s^2] at positions pos (2, N); default none."""
-        return np.zeros_like(pos)
+    def add_body_force(self, pos: np.ndarray, acc: np.ndarray) -> None:
+        """Add the body acceleration [m/s^2] at positions pos (2, N) to acc (2, N) in place;
+        default none. Called once per right-hand side: keep it free of large temporaries."""
 
     def measure(self, state: ParticleState, t: float) -> dict[str, float]:
         """Metrics of the state at time t, one table row's worth."""

@@ -18,6 +18,10 @@ MAX_MEAN_NEIGHBORS = 400
 
 @njit(cache=True)
 def _bin_particles(x, y, cell):
+    """Counting sort of the particles by cell (row-major, cell side ``cell``): the cell
+    grid, start[c] (first sorted slot of cell c), order (particle at each slot) and the
+    coordinates in that order, so that a row of three neighbouring cells is one
+    contiguous slice of xs, ys."""
     n = x.shape[0]
     xmin, ymin = x.min(), y.min()
     nx = int((x.max() - xmin) / cell) + 1
@@ -25,7 +29,6 @@ def _bin_particles(x, y, cell):
     cid = np.empty(n, np.int64)
     for i in range(n):
         cid[i] = int((y[i] - ymin) / cell) * nx + int((x[i] - xmin) / cell)
-    # counting sort of particles by cell
     start = np.zeros(nx * ny + 1, np.int64)
     for i in range(n):
         start[cid[i] + 1] += 1
@@ -33,63 +36,96 @@ def _bin_particles(x, y, cell):
         start[c + 1] += start[c]
     fill = start[:-1].copy()
     order = np.empty(n, np.int64)
+    xs = np.empty(n)
+    ys = np.empty(n)
     for i in range(n):
-        order[fill[cid[i]]] = i
+        s = fill[cid[i]]
+        order[s] = i
+        xs[s] = x[i]
+        ys[s] = y[i]
         fill[cid[i]] += 1
-    return xmin, ymin, nx, ny, start, order
+    return xmin, ymin, nx, ny, start, order, xs, ys
 
 
 @njit(cache=True, parallel=True)
-def _scan(x, y, radius, xmin, ymin, nx, ny, start, order, ptr, idx, fill):
-    """Count (fill=False) or write (fill=True) the neighbours of every particle."""
-    n = x.shape[0]
+def _count(xs, ys, radius, xmin, ymin, nx, ny, start, order, ptr):
+    """ptr[i + 1] = number of neighbours of particle i. The loop runs over sorted slots,
+    so that consecutive iterations share their candidate cells; a row of three cells is
+    one contiguous slice of xs, ys."""
+    n = xs.shape[0]
     r2max = radius * radius
-    for i in prange(n):
-        cx = int((x[i] - xmin) / radius)
-        cy = int((y[i] - ymin) / radius)
-        k = ptr[i] if fill else 0
+    for si in prange(n):
+        xi = xs[si]
+        yi = ys[si]
+        cx = int((xi - xmin) / radius)
+        cy = int((yi - ymin) / radius)
+        k = 0
         for gy in range(max(cy - 1, 0), min(cy + 2, ny)):
-            for gx in range(max(cx - 1, 0), min(cx + 2, nx)):
-                c = gy * nx + gx
-                for s in range(start[c], start[c + 1]):
-                    j = order[s]
-                    if j == i:
-                        continue
-                    dx = x[i] - x[j]
-                    dy = y[i] - y[j]
-                    if dx * dx + dy * dy < r2max:
-                        if fill:
-                            idx[k] = j
-                        k += 1
-        if not fill:
-            ptr[i + 1] = k
+            for s in range(start[gy * nx + max(cx - 1, 0)], start[gy * nx + min(cx + 1, nx - 1) + 1]):
+                dx = xi - xs[s]
+                dy = yi - ys[s]
+                k += dx * dx + dy * dy < r2max
+        ptr[order[si] + 1] = k - 1  # minus the particle itself
+
+
+@njit(cache=True, parallel=True)
+def _fill(xs, ys, radius, xmin, ymin, nx, ny, start, order, ptr, idx, chunks, scratch_len):
+    """Write the neighbours of every particle into idx[ptr[i]:ptr[i + 1]]. Branch-free
+    compaction into a per-chunk scratch row (store always, advance on a hit), then a copy."""
+    n = xs.shape[0]
+    r2max = radius * radius
+    for c in prange(chunks):
+        buf = np.empty(scratch_len, np.int64)
+        for si in range(c * n // chunks, (c + 1) * n // chunks):
+            xi = xs[si]
+            yi = ys[si]
+            cx = int((xi - xmin) / radius)
+            cy = int((yi - ymin) / radius)
+            m = 0
+            for gy in range(max(cy - 1, 0), min(cy + 2, ny)):
+                for s in range(start[gy * nx + max(cx - 1, 0)],
+                               start[gy * nx + min(cx + 1, nx - 1) + 1]):
+                    dx = xi - xs[s]
+                    dy = yi - ys[s]
+                    buf[m] = s
+                    m += (dx * dx + dy * dy < r2max) & (s != si)
+            i = order[si]
+            base = ptr[i]
+            for q in range(m):
+                idx[base + q] = order[buf[q]]
 
 
 @njit(cache=True)
 def build_csr(x, y, radius):
     """CSR neighbour arrays (ptr[n+1], idx[nnz]) of all pairs closer than radius."""
     n = x.shape[0]
-    xmin, ymin, nx, ny, start, order = _bin_particles(x, y, radius)
+    xmin, ymin, nx, ny, start, order, xs, ys = _bin_particles(x, y, radius)
     ptr = np.zeros(n + 1, np.int64)
-    idx = np.empty(0, np.int64)
-    _scan(x, y, radius, xmin, ymin, nx, ny, start, order, ptr, idx, False)
+    _count(xs, ys, radius, xmin, ymin, nx, ny, start, order, ptr)
     for i in range(n):
         ptr[i + 1] += ptr[i]
     idx = np.empty(ptr[n], np.int64)
-    _scan(x, y, radius, xmin, ymin, nx, ny, start, order, ptr, idx, True)
+    # scratch: the most candidates a particle can have (three rows of three cells)
+    most = 0
+    for gy in range(ny):
+        for gx in range(nx):
+            a = 0
+            for ry in range(max(gy - 1, 0), min(gy + 2, ny)):
+                a += start[ry * nx + min(gx + 1, nx - 1) + 1] - start[ry * nx + max(gx - 1, 0)]
+            most = max(most, a)
+    _fill(xs, ys, radius, xmin, ymin, nx, ny, start, order, ptr, idx, 64, most + 1)
     return ptr, idx
 
 
 @njit(cache=True, parallel=True)
 def max_displacement(pos, ref):
-    """max_i |pos_i - ref_i| [m] for (2, N) arrays."""
-    n = pos.shape[1]
-    best = np.zeros(n)
-    for i in prange(n):
+    """max_i |pos_i - ref_i| [m] for (2, N) arrays (a parallel max reduction, no temporaries)."""
+    best = 0.0
+    for i in prange(pos.shape[1]):
         dx = pos[0, i] - ref[0, i]
         dy = pos[1, i] - ref[1, i]
-        best[i] = dx * dx + dy * dy
-    return math.sqrt(best.max()) if n > 0 else 0.0
+        best = max(best, dx * dx + dy * dy)
+    return math.sqrt(best)
 
 
 @njit(cache=True, parallel=True)

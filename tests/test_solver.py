@@ -69,3 +69,50 @@ def test_semi_major_axis_at_first_maximum(droplet_runs, dx):
 @pytest.mark.slow
 def test_axis_error_converges(droplet_runs):
     assert abs(droplet_runs[0.025][1][0]) < abs(droplet_runs[0.05][1][0])
+
+
+ALLOCATION_PROBE = """
+import json, tracemalloc
+from numba.core.runtime import rtsys
+from shiftbench.registry import load
+from shiftbench.runner import RunSpec, Simulation, build_components
+out = {}
+for dx in (0.05, 0.025):
+    # a skin of 3 dx: no neighbour-list rebuild (which allocates the new list) in 5 steps
+    case, solver, shifter = build_components(load(), RunSpec(
+        "oscillating_droplet", "no_shifting", case_params={"dx": dx}, solver_params={"skin": 3.0}))
+    sim = Simulation(case, solver, shifter)
+    for _ in range(3):
+        solver.step(sim.state, sim.dt)
+    builds = solver.nlist.builds
+    tracemalloc.start()
+    s0 = rtsys.get_allocation_stats()
+    for _ in range(5):
+        solver.step(sim.state, sim.dt)
+    s1 = rtsys.get_allocation_stats()
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    out[dx] = {"n": sim.state.n, "state_bytes": sim.state.data.nbytes, "peak": peak,
+               "nrt": (s1.alloc - s0.alloc) / 5, "rebuilds": solver.nlist.builds - builds}
+print(json.dumps(out))
+"""
+
+
+def test_step_allocates_nothing_proportional_to_n():
+    """Between neighbour-list rebuilds a RK4 step allocates no arrays (as TrixiParticles.jl
+    checks zero allocations): Python/numpy memory traced by tracemalloc stays below 4 KB
+    (the state is 50-200 KB here), and numba's own allocations (counted, not sized, by
+    NRT stats: its per-launch scheduling blocks, 84 per step when written) keep the same
+    count per step at 1.3k and 5k particles."""
+    import json
+    import os
+    import subprocess
+    import sys
+    env = {**os.environ, "NUMBA_NRT_STATS": "1"}
+    res = subprocess.run([sys.executable, "-c", ALLOCATION_PROBE], env=env, check=True,
+                         capture_output=True, text=True)
+    coarse, fine = json.loads(res.stdout.strip().splitlines()[-1]).values()
+    for r in (coarse, fine):
+        assert r["rebuilds"] == 0
+        assert r["peak"] < 4096 < r["state_bytes"] / 10, r
+    assert coarse["nrt"] == fine["nrt"] <= 128, (coarse, fine)

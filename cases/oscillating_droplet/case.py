@@ -92,8 +92,14 @@ class OscillatingDroplet(Case):
         self._e0 = self.energies(state)
         return state
 
-    def body_force(self, pos: np.ndarray) -> np.ndarray:
-        return -self.Omega ** 2 * pos
+    def add_body_force(self, pos: np.ndarray, acc: np.ndarray) -> None:
+        """Centripetal-like field -Omega^2 x (physics.md 6.1); a kept buffer, no temporaries."""
+        if self.Omega == 0.0:
+            return
+        if getattr(self, "_force", None) is None or self._force.shape != pos.shape:
+            self._force = np.empty_like(pos)
+        np.multiply(pos, -self.Omega ** 2, out=self._force)
+        acc += self._force
 
     # -- exact solution and metrics ------------------------------------------------------------
     def exact(self, t: float) -> tuple[float, float, float]:

@@ -3,8 +3,8 @@
 Continuity with the density diffusion of Antuono et al., CPC 183 (2012) 2570
 (renormalised gradients), momentum with the delta-SPH artificial viscosity
 alpha h c0 (Antuono et al. 2010), linear or Tait equation of state, classical
-RK4 with dt = CFL h / c0. Hot loops are numba; a step allocates only the
-body-force array.
+RK4 with dt = CFL h / c0. Hot loops are numba; a step allocates nothing
+proportional to N (tests/test_solver.py checks it).
 """
 import math
 from time import perf_counter
@@ -38,6 +38,8 @@ def _pressure_and_density_gradient(data, mass, ptr, idx, h, c0, rho0, tait, p, v
     for i in prange(x.shape[0]):
         p[i] = pressure(rho[i], rho0, c0, tait)
         vol[i] = mass[i] / rho[i]
+    for i in prange(x.shape[0]):
+        xi, yi, rhoi = x[i], y[i], rho[i]
         gx = 0.0
         gy = 0.0
         mxx = 0.0
@@ -45,15 +47,17 @@ def _pressure_and_density_gradient(data, mass, ptr, idx, h, c0, rho0, tait, p, v
         myy = 0.0
         for k in range(ptr[i], ptr[i + 1]):
             j = idx[k]
-            rx = x[i] - x[j]
-            ry = y[i] - y[j]
-            f = mass[j] / rho[j] * kernels.dw_over_r(math.sqrt(rx * rx + ry * ry), h)
-            d = rho[j] - rho[i]
-            gx += d * f * rx
-            gy += d * f * ry
-            mxx -= f * rx * rx
-            mxy -= f * rx * ry
-            myy -= f * ry * ry
+            rx = xi - x[j]
+            ry = yi - y[j]
+            f = vol[j] * kernels.dw_over_r(math.sqrt(rx * rx + ry * ry), h)
+            fx = f * rx
+            fy = f * ry
+            d = rho[j] - rhoi
+            gx += d * fx
+            gy += d * fy
+            mxx -= fx * rx
+            mxy -= fx * ry
+            myy -= fy * ry
         lxx, lxy, lyy, lam = renormalisation_inverse(mxx, mxy, myy)
         grho[0, i] = lxx * gx + lxy * gy
         grho[1, i] = lxy * gx + lyy * gy
@@ -102,11 +106,21 @@ def _rates(data, vol, ptr, idx, h, c0, rho0, alpha, delta, approaching_only, p, 
 
 
 @njit(cache=True, parallel=True)
-def _axpy(out, y0, k, a):
-    """out = y0 + a k for (5, N) arrays."""
-    for i in prange(y0.shape[1]):
-        for r in range(y0.shape[0]):
-            out[r, i] = y0[r, i] + a * k[r, i]
+def _rk4_stage(y0, k, acc, ys, wa, wy, first):
+    """acc = (0 if first else acc) + wa k and ys = y0 + wy k, for (5, N) arrays, one pass."""
+    for r in range(y0.shape[0]):
+        for i in prange(y0.shape[1]):
+            kv = k[r, i]
+            acc[r, i] = wa * kv if first else acc[r, i] + wa * kv
+            ys[r, i] = y0[r, i] + wy * kv
+
+
+@njit(cache=True, parallel=True)
+def _rk4_final(y0, k, acc, wa, out):
+    """out = y0 + acc + wa k (the RK4 result)."""
+    for r in range(y0.shape[0]):
+        for i in prange(y0.shape[1]):
+            out[r, i] = y0[r, i] + acc[r, i] + wa * k[r, i]
 
 
 class EquationOfState:
@@ -188,7 +202,7 @@ class WCSPH(Solver):
         t2 = perf_counter()
         _rates(data, self._vol, nl.ptr, nl.idx, self.h, self.c0, self.rho0, self.alpha, self.delta,
                self.viscosity == "monaghan", self._p, self._grho, out)
-        out[2:4] += self.case.body_force(data[0:2])
+        self.case.add_body_force(data[0:2], out[2:4])
         t3 = perf_counter()
         tm = self.timings
         tm["neighbor_search"] += t1 - t0
@@ -201,17 +215,13 @@ class WCSPH(Solver):
         y0, ys, acc, k = self._y0, self._ys, self._acc, self._k
         y0[:] = state.data
         self.rates(y0, state.mass, k)                 # k1
-        np.multiply(k, dt / 6.0, out=acc)
-        _axpy(ys, y0, k, 0.5 * dt)
+        _rk4_stage(y0, k, acc, ys, dt / 6.0, 0.5 * dt, True)
         self.rates(ys, state.mass, k)                 # k2
-        _axpy(acc, acc, k, dt / 3.0)
-        _axpy(ys, y0, k, 0.5 * dt)
+        _rk4_stage(y0, k, acc, ys, dt / 3.0, 0.5 * dt, False)
         self.rates(ys, state.mass, k)                 # k3
-        _axpy(acc, acc, k, dt / 3.0)
-        _axpy(ys, y0, k, dt)
+        _rk4_stage(y0, k, acc, ys, dt / 3.0, dt, False)
         self.rates(ys, state.mass, k)                 # k4
-        _axpy(acc, acc, k, dt / 6.0)
-        np.add(y0, acc, out=state.data)
+        _rk4_final(y0, k, acc, dt / 6.0, state.data)
 
 
 @hookimpl
