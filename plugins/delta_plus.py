@@ -15,35 +15,75 @@ from numba import njit, prange
 
 from shiftbench import Parameter, Shifter, ShiftResult, hookimpl, kernels
 from shiftbench.sph.field_correction import TAYLOR_CORRECTION
+from shiftbench.sph.kernel_sums import outward_normal, renormalisation_inverse
 
 
-@njit(cache=True, parallel=True)
-def delta_plus_displacement(data, mass, ptr, idx, h, w_dx, R, n_exp, coeff, lam,
-                            normal, lam_zero, lam_free, cap, wall, out, mode):
-    """Write dr (2, N) into out; mode[i] = 0 full, 1 projected, 2 zeroed (surface or wall)."""
+@njit(cache=True, inline="always")
+def _ipow(b, n):
+    """b**n for an integer 1 <= n <= 15 by four squarings; the selects depend on n only, so
+    the pair loop stays vectorisable (a pow call would not)."""
+    out = b if n & 1 else 1.0
+    b *= b
+    out *= b if n & 2 else 1.0
+    b *= b
+    out *= b if n & 4 else 1.0
+    b *= b
+    out *= b if n & 8 else 1.0
+    return out
+
+
+@njit(cache=True, parallel=True, fastmath={"arcp", "contract", "reassoc", "nsz"},
+      error_model="numpy")
+def delta_plus_displacement(data, mass, vol, ptr, idx, h, w_dx, R, n_exp, coeff, lam_zero,
+                            lam_free, cap, wall, out, mode):
+    """Write dr (2, N) into out; mode[i] = 0 full, 1 projected, 2 zeroed (surface or wall).
+
+    One neighbour sweep per particle gives the shift sum together with grad C and the
+    renormalisation matrix, hence lambda and the normal (the core's kernel-sum terms)."""
     x, y, rho = data[0], data[1], data[4]
     for i in prange(x.shape[0]):
-        if lam[i] < lam_zero or wall[i]:
+        vol[i] = mass[i] / rho[i]
+    for i in prange(x.shape[0]):
+        xi, yi, rhoi = x[i], y[i], rho[i]
+        sx = 0.0
+        sy = 0.0
+        gx = 0.0
+        gy = 0.0
+        mxx = 0.0
+        mxy = 0.0
+        myy = 0.0
+        for k in range(ptr[i], ptr[i + 1]):
+            j = idx[k]
+            rx = xi - x[j]
+            ry = yi - y[j]
+            r = math.sqrt(rx * rx + ry * ry)
+            q = r / h
+            t = max(1.0 - 0.5 * q, 0.0)
+            t2 = t * t
+            ratio = kernels.alpha_d(h) * t2 * t2 * (1.0 + 2.0 * q) / w_dx  # W_ij / W(dx)
+            dw = kernels.dw_over_r(r, h)
+            f = (1.0 + R * _ipow(ratio, n_exp)) * dw * mass[j] / (rhoi + rho[j])
+            sx += f * rx
+            sy += f * ry
+            fg = vol[j] * dw  # V_j grad_i W_ij = fg (rx, ry)
+            fx = fg * rx
+            fy = fg * ry
+            gx += fx
+            gy += fy
+            mxx -= fx * rx
+            mxy -= fx * ry
+            myy -= fy * ry
+        lxx, lxy, lyy, lam = renormalisation_inverse(mxx, mxy, myy)
+        if lam < lam_zero or wall[i]:
             out[0, i] = 0.0
             out[1, i] = 0.0
             mode[i] = 2
             continue
-        sx = 0.0
-        sy = 0.0
-        for k in range(ptr[i], ptr[i + 1]):
-            j = idx[k]
-            rx = x[i] - x[j]
-            ry = y[i] - y[j]
-            r = math.sqrt(rx * rx + ry * ry)
-            f = (1.0 + R * (kernels.w(r, h) / w_dx) ** n_exp) * kernels.dw_over_r(r, h) \
-                * mass[j] / (rho[i] + rho[j])
-            sx += f * rx
-            sy += f * ry
         dx_ = -coeff * sx
         dy_ = -coeff * sy
         mode[i] = 0
-        if lam[i] <= lam_free:  # keep the tangential component only
-            nx, ny = normal[0, i], normal[1, i]
+        if lam <= lam_free:  # keep the tangential component only
+            nx, ny = outward_normal(lxx, lxy, lyy, gx, gy)
             dn = dx_ * nx + dy_ * ny
             dx_ -= dn * nx
             dy_ -= dn * ny
@@ -64,7 +104,7 @@ class DeltaPlus(Shifter):
     description = "explicit shifting of delta-plus-SPH (Sun et al. 2017), Table II 'Explicit'"
     parameters = {
         "R": Parameter(0.2, "-", "anti-clustering coefficient", low=0.0),
-        "n": Parameter(4, "-", "anti-clustering exponent", low=1),
+        "n": Parameter(4, "-", "anti-clustering exponent", low=1, high=15),
         "velocity": Parameter("reference", "-",
                               "U in Ma = U/c0: the case's reference velocity or the current max speed",
                               choices=("reference", "max")),
@@ -78,16 +118,14 @@ class DeltaPlus(Shifter):
         self.w_dx = kernels.w(case.dx, case.h)
 
     def shift(self, state, ctx) -> ShiftResult:
-        surface = ctx.surface("lambda")  # lambda and normals only; the scan is not used here
         u = ctx.u_ref if self.velocity == "reference" else float(np.hypot(*state.vel).max())
         coeff = ctx.dt * u / ctx.h * (2.0 * ctx.h) ** 2  # CFL Ma (2h)^2 [m^2]
         n = state.n
-        dr = np.empty((2, n))
-        mode = np.empty(n, np.int8)
-        delta_plus_displacement(state.data, state.mass, ctx.neighbors.ptr, ctx.neighbors.idx,
-                                ctx.h, self.w_dx, self.R, self.n, coeff, surface.lam,
-                                surface.normal, self.lambda_zero, self.lambda_free,
-                                self.max_shift * ctx.dx, ctx.wall, dr, mode)
+        dr, mode, vol = np.empty((2, n)), np.empty(n, np.int8), np.empty(n)
+        delta_plus_displacement(state.data, state.mass, vol, ctx.neighbors.ptr,
+                                ctx.neighbors.idx, ctx.h, self.w_dx, self.R, self.n, coeff,
+                                self.lambda_zero, self.lambda_free, self.max_shift * ctx.dx,
+                                ctx.wall, dr, mode)
         return ShiftResult(
             displacement=dr, flagged=mode != 2, correct_fields=self.taylor_correction,
             extra={"zeroed_fraction": float(np.count_nonzero(mode == 2)) / n,

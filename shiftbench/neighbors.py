@@ -47,21 +47,28 @@ def _bin_particles(x, y, cell):
     return xmin, ymin, nx, ny, start, order, xs, ys
 
 
+#: cells of side radius / CELL_SPLIT, searched CELL_SPLIT cells each way: fewer candidates
+#: (25/4 radius^2 instead of 9 radius^2 at 2) for a longer, still contiguous, row of cells
+CELL_SPLIT = 2
+
+
 @njit(cache=True, parallel=True)
-def _count(xs, ys, radius, xmin, ymin, nx, ny, start, order, ptr):
+def _count(xs, ys, radius, xmin, ymin, nx, ny, start, order, ptr, split):
     """ptr[i + 1] = number of neighbours of particle i. The loop runs over sorted slots,
-    so that consecutive iterations share their candidate cells; a row of three cells is
-    one contiguous slice of xs, ys."""
+    so that consecutive iterations share their candidate cells; a row of cells is one
+    contiguous slice of xs, ys."""
     n = xs.shape[0]
     r2max = radius * radius
+    cell = radius / split
     for si in prange(n):
         xi = xs[si]
         yi = ys[si]
-        cx = int((xi - xmin) / radius)
-        cy = int((yi - ymin) / radius)
+        cx = int((xi - xmin) / cell)
+        cy = int((yi - ymin) / cell)
         k = 0
-        for gy in range(max(cy - 1, 0), min(cy + 2, ny)):
-            for s in range(start[gy * nx + max(cx - 1, 0)], start[gy * nx + min(cx + 1, nx - 1) + 1]):
+        for gy in range(max(cy - split, 0), min(cy + split + 1, ny)):
+            for s in range(start[gy * nx + max(cx - split, 0)],
+                           start[gy * nx + min(cx + split, nx - 1) + 1]):
                 dx = xi - xs[s]
                 dy = yi - ys[s]
                 k += dx * dx + dy * dy < r2max
@@ -69,22 +76,23 @@ def _count(xs, ys, radius, xmin, ymin, nx, ny, start, order, ptr):
 
 
 @njit(cache=True, parallel=True)
-def _fill(xs, ys, radius, xmin, ymin, nx, ny, start, order, ptr, idx, chunks, scratch_len):
+def _fill(xs, ys, radius, xmin, ymin, nx, ny, start, order, ptr, idx, split, chunks, scratch_len):
     """Write the neighbours of every particle into idx[ptr[i]:ptr[i + 1]]. Branch-free
     compaction into a per-chunk scratch row (store always, advance on a hit), then a copy."""
     n = xs.shape[0]
     r2max = radius * radius
+    cell = radius / split
     for c in prange(chunks):
         buf = np.empty(scratch_len, np.int64)
         for si in range(c * n // chunks, (c + 1) * n // chunks):
             xi = xs[si]
             yi = ys[si]
-            cx = int((xi - xmin) / radius)
-            cy = int((yi - ymin) / radius)
+            cx = int((xi - xmin) / cell)
+            cy = int((yi - ymin) / cell)
             m = 0
-            for gy in range(max(cy - 1, 0), min(cy + 2, ny)):
-                for s in range(start[gy * nx + max(cx - 1, 0)],
-                               start[gy * nx + min(cx + 1, nx - 1) + 1]):
+            for gy in range(max(cy - split, 0), min(cy + split + 1, ny)):
+                for s in range(start[gy * nx + max(cx - split, 0)],
+                               start[gy * nx + min(cx + split, nx - 1) + 1]):
                     dx = xi - xs[s]
                     dy = yi - ys[s]
                     buf[m] = s
@@ -96,24 +104,24 @@ def _fill(xs, ys, radius, xmin, ymin, nx, ny, start, order, ptr, idx, chunks, sc
 
 
 @njit(cache=True)
-def build_csr(x, y, radius):
+def build_csr(x, y, radius, split=CELL_SPLIT):
     """CSR neighbour arrays (ptr[n+1], idx[nnz]) of all pairs closer than radius."""
     n = x.shape[0]
-    xmin, ymin, nx, ny, start, order, xs, ys = _bin_particles(x, y, radius)
+    xmin, ymin, nx, ny, start, order, xs, ys = _bin_particles(x, y, radius / split)
     ptr = np.zeros(n + 1, np.int64)
-    _count(xs, ys, radius, xmin, ymin, nx, ny, start, order, ptr)
+    _count(xs, ys, radius, xmin, ymin, nx, ny, start, order, ptr, split)
     for i in range(n):
         ptr[i + 1] += ptr[i]
     idx = np.empty(ptr[n], np.int64)
-    # scratch: the most candidates a particle can have (three rows of three cells)
+    # scratch: the most candidates a particle can have
     most = 0
     for gy in range(ny):
         for gx in range(nx):
             a = 0
-            for ry in range(max(gy - 1, 0), min(gy + 2, ny)):
-                a += start[ry * nx + min(gx + 1, nx - 1) + 1] - start[ry * nx + max(gx - 1, 0)]
+            for ry in range(max(gy - split, 0), min(gy + split + 1, ny)):
+                a += start[ry * nx + min(gx + split, nx - 1) + 1] - start[ry * nx + max(gx - split, 0)]
             most = max(most, a)
-    _fill(xs, ys, radius, xmin, ymin, nx, ny, start, order, ptr, idx, 64, most + 1)
+    _fill(xs, ys, radius, xmin, ymin, nx, ny, start, order, ptr, idx, split, 64, most + 1)
     return ptr, idx
 
 

@@ -32,6 +32,17 @@ def renormalisation_inverse(mxx, mxy, myy):
     return myy / det, -mxy / det, mxx / det, lam
 
 
+@njit(cache=True, inline="always")
+def outward_normal(lxx, lxy, lyy, gx, gy):
+    """n = -L grad C / |L grad C| (physics.md 4.2), (0, 0) where grad C vanishes."""
+    nx = -(lxx * gx + lxy * gy)
+    ny = -(lxy * gx + lyy * gy)
+    norm = math.sqrt(nx * nx + ny * ny)
+    if norm > 0.0:
+        return nx / norm, ny / norm
+    return 0.0, 0.0
+
+
 @njit(cache=True, parallel=True)
 def concentration_sums(x, y, vol, ptr, idx, h, c, gradc, lmat, lam):
     """Fill C (N), grad C (2, N), L (3, N: xx, xy, yy) and lambda (N) in one neighbour sweep."""

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit, prange
 
-from shiftbench.sph.kernel_sums import kernel_sums
+from shiftbench.sph.kernel_sums import kernel_sums, outward_normal
 
 METHODS = ("marrone", "lambda")
 LAMBDA_SURFACE = 0.2      # Marrone: surely free surface at or below
@@ -46,17 +46,9 @@ class SurfaceInfo:
 
 @njit(cache=True, parallel=True)
 def normals(gradc, lmat, out):
-    n = gradc.shape[1]
-    for i in prange(n):
-        nx = -(lmat[0, i] * gradc[0, i] + lmat[1, i] * gradc[1, i])
-        ny = -(lmat[1, i] * gradc[0, i] + lmat[2, i] * gradc[1, i])
-        norm = math.sqrt(nx * nx + ny * ny)
-        if norm > 0.0:
-            out[0, i] = nx / norm
-            out[1, i] = ny / norm
-        else:
-            out[0, i] = 0.0
-            out[1, i] = 0.0
+    for i in prange(gradc.shape[1]):
+        out[0, i], out[1, i] = outward_normal(lmat[0, i], lmat[1, i], lmat[2, i], gradc[0, i],
+                                              gradc[1, i])
 
 
 @njit(cache=True, parallel=True)
