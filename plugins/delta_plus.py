@@ -15,7 +15,7 @@ from numba import njit, prange
 
 from shiftbench import Parameter, Shifter, ShiftResult, hookimpl, kernels
 from shiftbench.sph.field_correction import TAYLOR_CORRECTION
-from shiftbench.sph.kernel_sums import outward_normal, renormalisation_inverse
+from shiftbench.sph.kernel_sums import FAST, outward_normal, renormalisation_inverse
 
 
 @njit(cache=True, inline="always")
@@ -32,8 +32,7 @@ def _ipow(b, n):
     return out
 
 
-@njit(cache=True, parallel=True, fastmath={"arcp", "contract", "reassoc", "nsz"},
-      error_model="numpy")
+@njit(cache=True, parallel=True, fastmath=FAST, error_model="numpy")
 def delta_plus_displacement(data, mass, vol, ptr, idx, h, w_dx, R, n_exp, coeff, lam_zero,
                             lam_free, cap, wall, out, mode):
     """Write dr (2, N) into out; mode[i] = 0 full, 1 projected, 2 zeroed (surface or wall).
@@ -57,10 +56,7 @@ def delta_plus_displacement(data, mass, vol, ptr, idx, h, w_dx, R, n_exp, coeff,
             rx = xi - x[j]
             ry = yi - y[j]
             r = math.sqrt(rx * rx + ry * ry)
-            q = r / h
-            t = max(1.0 - 0.5 * q, 0.0)
-            t2 = t * t
-            ratio = kernels.alpha_d(h) * t2 * t2 * (1.0 + 2.0 * q) / w_dx  # W_ij / W(dx)
+            ratio = kernels.w_clipped(r, h) / w_dx
             dw = kernels.dw_over_r(r, h)
             f = (1.0 + R * _ipow(ratio, n_exp)) * dw * mass[j] / (rhoi + rho[j])
             sx += f * rx

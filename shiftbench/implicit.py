@@ -30,8 +30,8 @@ from numba import njit, prange
 from shiftbench import kernels
 from shiftbench.api import Parameter, Shifter, ShiftResult
 from shiftbench.sph.field_correction import TAYLOR_CORRECTION
-from shiftbench.sph.kernel_sums import grad_concentration
-from shiftbench.sph.surface import within_support_of
+from shiftbench.sph.kernel_sums import FAST, grad_concentration
+from shiftbench.sph.surface import mark_support
 
 FREE_SURFACE_MODES = ("literal", "project", "band", "reference")
 LAMBDA_BAND = 0.75
@@ -60,10 +60,9 @@ def _fill_blocks(x, y, ptr, idx, h, rows, slot, indptr, indices, data):
         i = rows[a]
         b = indptr[a]
         indices[b] = a
-        data[b, 0, 0] = beta
-        data[b, 0, 1] = 0.0
-        data[b, 1, 0] = 0.0
-        data[b, 1, 1] = beta
+        data[b, 0] = beta
+        data[b, 1] = 0.0
+        data[b, 2] = beta
         for k in range(ptr[i], ptr[i + 1]):
             j = idx[k]
             rx = x[i] - x[j]
@@ -72,16 +71,17 @@ def _fill_blocks(x, y, ptr, idx, h, rows, slot, indptr, indices, data):
                 b += 1
                 hxx, hxy, hyy = kernels.hessian(rx, ry, h)
                 indices[b] = slot[j]
-                data[b, 0, 0] = -hxx
-                data[b, 0, 1] = -hxy
-                data[b, 1, 0] = -hxy
-                data[b, 1, 1] = -hyy
+                data[b, 0] = -hxx
+                data[b, 1] = -hxy
+                data[b, 2] = -hyy
 
 
 def assemble(pos, neighbors, h, rows):
-    """BSR arrays (indptr, indices, data[nnzb, 2, 2]) of Ht = [-H(x_i - x_j)] over ``rows``.
+    """Block-CSR arrays (indptr, indices, data[nnzb, 3]) of Ht = [-H(x_i - x_j)] over ``rows``.
 
-    Block row a is particle rows[a]; its diagonal block beta I comes first.
+    Block row a is particle rows[a]; its diagonal block beta I comes first. The 2x2 blocks
+    are symmetric and stored as (xx, xy, yy), the column indices as int32: the CG mat-vec
+    streams the matrix from memory every iteration, 28 bytes a block instead of 40.
     """
     n = pos.shape[1]
     slot = np.full(n, -1, np.int64)
@@ -90,48 +90,76 @@ def assemble(pos, neighbors, h, rows):
     _count_blocks(pos[0], pos[1], neighbors.ptr, neighbors.idx, h, rows, slot, counts)
     indptr = np.zeros(rows.shape[0] + 1, np.int64)
     np.cumsum(counts, out=indptr[1:])
-    indices = np.empty(indptr[-1], np.int64)
-    data = np.empty((indptr[-1], 2, 2))
+    indices = np.empty(indptr[-1], np.int32)
+    data = np.empty((indptr[-1], 3))
     _fill_blocks(pos[0], pos[1], neighbors.ptr, neighbors.idx, h, rows, slot, indptr, indices, data)
     return indptr, indices, data
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, fastmath=FAST)
 def bsr_matvec(indptr, indices, data, v, out):
-    """out = A v for a 2x2-block BSR matrix; v and out are (m, 2)."""
+    """out = A v for the symmetric-block CSR matrix of :func:`assemble`; v and out are (m, 2).
+    Returns v . out."""
+    dot = 0.0
     for a in prange(indptr.shape[0] - 1):
         s0 = 0.0
         s1 = 0.0
         for b in range(indptr[a], indptr[a + 1]):
             c = indices[b]
-            s0 += data[b, 0, 0] * v[c, 0] + data[b, 0, 1] * v[c, 1]
-            s1 += data[b, 1, 0] * v[c, 0] + data[b, 1, 1] * v[c, 1]
+            s0 += data[b, 0] * v[c, 0] + data[b, 1] * v[c, 1]
+            s1 += data[b, 1] * v[c, 0] + data[b, 2] * v[c, 1]
         out[a, 0] = s0
         out[a, 1] = s1
+        dot += v[a, 0] * s0 + v[a, 1] * s1
+    return dot
+
+
+@njit(cache=True, parallel=True, fastmath=FAST)
+def _cg_step(x, r, p, ap, alpha):
+    """x += alpha p, r -= alpha ap; returns r . r."""
+    rr = 0.0
+    for a in prange(x.shape[0]):
+        for c in range(2):
+            x[a, c] += alpha * p[a, c]
+            r[a, c] -= alpha * ap[a, c]
+            rr += r[a, c] * r[a, c]
+    return rr
+
+
+@njit(cache=True, parallel=True)
+def _cg_direction(p, r, beta):
+    """p = r + beta p."""
+    for a in prange(p.shape[0]):
+        p[a, 0] = r[a, 0] + beta * p[a, 0]
+        p[a, 1] = r[a, 1] + beta * p[a, 1]
 
 
 @njit(cache=True)
-def cg(indptr, indices, data, rhs, rtol, maxiter):
-    """Conjugate gradients for the SPD BSR system A x = rhs (m, 2), x0 = 0.
+def cg(indptr, indices, data, rhs, rtol, maxiter, x0=None):
+    """Conjugate gradients for the SPD block system A x = rhs (m, 2) from x0 (default 0),
+    fused vector updates, no temporaries inside the iteration.
 
     Returns (x, iterations, relative residual |r| / |rhs|)."""
-    x = np.zeros_like(rhs)
-    r = rhs.copy()
+    bnorm = math.sqrt(np.sum(rhs * rhs))
+    if x0 is None:
+        x = np.zeros_like(rhs)
+        r = rhs.copy()
+    else:
+        x = x0.copy()
+        r = np.empty_like(rhs)
+        bsr_matvec(indptr, indices, data, x, r)
+        r[:] = rhs - r
+    if bnorm == 0.0:
+        return np.zeros_like(rhs), 0, 0.0
     p = r.copy()
     ap = np.empty_like(rhs)
-    bnorm = math.sqrt(np.sum(rhs * rhs))
-    if bnorm == 0.0:
-        return x, 0, 0.0
     rr = np.sum(r * r)
+    stop = (rtol * bnorm) ** 2
     it = 0
-    while it < maxiter and math.sqrt(rr) > rtol * bnorm:
-        bsr_matvec(indptr, indices, data, p, ap)
-        alpha = rr / np.sum(p * ap)
-        x += alpha * p
-        r -= alpha * ap
-        rr_new = np.sum(r * r)
-        p *= rr_new / rr
-        p += r
+    while it < maxiter and rr > stop:
+        alpha = rr / bsr_matvec(indptr, indices, data, p, ap)
+        rr_new = _cg_step(x, r, p, ap, alpha)
+        _cg_direction(p, r, rr_new / rr)
         rr = rr_new
         it += 1
     return x, it, math.sqrt(rr) / bnorm
@@ -215,10 +243,8 @@ class ImplicitShifter(Shifter):
                       if self.free_surface == "reference" else None)
 
     # ------------------------------------------------------------------------------------------
-    def _rhs(self, x, vol, nl, h, rows, surface, near, depth):
-        """grad C on rows, with the free-surface mitigation applied."""
-        g = np.empty((2, rows.shape[0]))
-        grad_concentration(x[0], x[1], vol, nl.ptr, nl.idx, h, rows, g)
+    def _mitigate(self, g, rows, surface, near, depth):
+        """Apply the free-surface treatment to grad C (2, len(rows)) in place; returns g."""
         mode = self.free_surface
         if mode == "project":
             sel = near[rows]
@@ -231,22 +257,30 @@ class ImplicitShifter(Shifter):
             g[:, sel] += self.g_ref[k] * surface.normal[:, rows[sel]]
         return g
 
+    def _rhs(self, x, vol, nl, h, rows, surface, near, depth):
+        """grad C on rows at positions x, with the free-surface treatment applied."""
+        g = np.empty((2, rows.shape[0]))
+        grad_concentration(x[0], x[1], vol, nl.ptr, nl.idx, h, rows, g)
+        return self._mitigate(g, rows, surface, near, depth)
+
     def shift(self, state, ctx) -> ShiftResult:
         h, dx = ctx.h, ctx.dx
         surface = ctx.surface(self.surface_detector)
         excluded = surface.free_surface | ctx.wall
         if self.free_surface == "band":
             excluded |= surface.lam <= LAMBDA_BAND
-        near = surface.near
-        depth = None
+        near = depth = None
+        if self.free_surface in ("project", "reference"):
+            near = surface.near
         if self.free_surface == "reference":
-            depth = _depth_layers(state.pos, ctx.neighbors, h, dx, surface.free_surface)
+            depth = _depth_layers(state.pos, ctx.neighbors, dx, surface.free_surface, near)
         vol = state.volume
         x = state.pos.copy()
         nl = ctx.neighbors
         free = np.flatnonzero(~excluded)
 
-        g = self._rhs(x, vol, nl, h, free, surface, near, depth)
+        # grad C at the current positions: the free-surface detector's kernel sums have it
+        g = self._mitigate(surface.gradc[:, free], free, surface, near, depth)
         hg = h * np.hypot(g[0], g[1])
         if self.localized:
             rows = self._flags(x, nl, h, free, hg, excluded)
@@ -294,11 +328,9 @@ class ImplicitShifter(Shifter):
                        float(np.sqrt((s * s).sum(axis=0)).max(initial=0.0)) / dx})
 
     def _flags(self, x, nl, h, free, hg_free, excluded):
-        trigger = np.zeros(x.shape[1], np.bool_)
-        trigger[free[hg_free > self.threshold]] = True
-        out = np.empty(x.shape[1], np.bool_)
+        out = np.zeros(x.shape[1], np.bool_)
         # Algorithm 1, lines 7-11: the triggers and their neighbours, surface/walls excluded
-        within_support_of(x[0], x[1], nl.ptr, nl.idx, h, trigger, excluded, out)
+        mark_support(x[0], x[1], nl.ptr, nl.idx, h, free[hg_free > self.threshold], excluded, out)
         return np.flatnonzero(out)
 
     def _solve(self, x, vol_rows, nl, h, rows, g, ctx):
@@ -323,23 +355,21 @@ def _regrid(s, rows, new_rows, n):
 
 
 @njit(cache=True, parallel=True)
-def _depth_kernel(x, y, ptr, idx, fs, dx, out):
-    for i in prange(x.shape[0]):
+def _depth_kernel(x, y, ptr, idx, fs, dx, rows, out):
+    for a in prange(rows.shape[0]):
+        i = rows[a]
         best = 1e300
-        if fs[i]:
-            best = 0.0
-        else:
-            for k in range(ptr[i], ptr[i + 1]):
-                j = idx[k]
-                if fs[j]:
-                    d2 = (x[i] - x[j]) ** 2 + (y[i] - y[j]) ** 2
-                    if d2 < best:
-                        best = d2
+        for k in range(ptr[i], ptr[i + 1]):
+            j = idx[k]
+            if fs[j]:
+                best = min(best, (x[i] - x[j]) ** 2 + (y[i] - y[j]) ** 2)
         out[i] = int(math.floor(math.sqrt(best) / dx + 0.5)) if best < 1e300 else 1 << 30
 
 
-def _depth_layers(pos, nl, h, dx, fs):
-    """Layer index below the surface: 0 = surface, k = about k dx from the nearest surface particle."""
-    out = np.empty(pos.shape[1], np.int64)
-    _depth_kernel(pos[0], pos[1], nl.ptr, nl.idx, fs, dx, out)
+def _depth_layers(pos, nl, dx, fs, near):
+    """Layer index below the surface on the ``near`` particles: k = about k dx from the
+    nearest surface particle (0 on the surface, a large number elsewhere)."""
+    out = np.full(pos.shape[1], 1 << 30, np.int64)
+    out[fs] = 0
+    _depth_kernel(pos[0], pos[1], nl.ptr, nl.idx, fs, dx, np.flatnonzero(near), out)
     return out

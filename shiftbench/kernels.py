@@ -31,6 +31,15 @@ def w(r, h):
 
 
 @njit(cache=True, inline="always")
+def w_clipped(r, h):
+    """W(r) [1/m^2], branch-free (t clipped at 0 beyond the support) for vectorised pair loops."""
+    q = r / h
+    t = max(1.0 - 0.5 * q, 0.0)
+    t2 = t * t
+    return alpha_d(h) * t2 * t2 * (1.0 + 2.0 * q)
+
+
+@njit(cache=True, inline="always")
 def dw(r, h):
     """dW/dr [1/m^3]."""
     q = r / h

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numba import njit, prange
 
 import shiftbench
 from shiftbench.api import Diverged, ParameterError, ShiftContext
@@ -28,6 +29,30 @@ from shiftbench.sph.field_correction import taylor_correct
 
 #: a sample instant counts as reached when closer than this fraction of a step
 _REACHED = 1e-6
+
+
+@njit(cache=True, parallel=True)
+def _count_non_finite(a):
+    """Number of NaN/Inf entries of a 2D array (one parallel pass, no temporaries)."""
+    bad = 0
+    for i in prange(a.shape[1]):
+        for r in range(a.shape[0]):
+            bad += not math.isfinite(a[r, i])
+    return bad
+
+
+@njit(cache=True, parallel=True)
+def _displacement_stats(dr):
+    """(non-finite entries, particles moved, max |dr|^2) of a (2, N) displacement."""
+    bad = 0
+    moved = 0
+    most = 0.0
+    for i in prange(dr.shape[1]):
+        m2 = dr[0, i] * dr[0, i] + dr[1, i] * dr[1, i]
+        bad += not math.isfinite(m2)
+        moved += m2 > 0.0
+        most = max(most, m2)
+    return bad, moved, most
 
 
 @dataclass
@@ -110,25 +135,24 @@ class Simulation:
         self.solver.step(state, dt)
         self.t += dt
         self.step += 1
-        if not np.isfinite(state.data).all():
+        if _count_non_finite(state.data):
             raise Diverged("non-finite particle data after the solver step")
         w1 = time.perf_counter()
         ctx = ShiftContext(state, self.solver.neighbors(state), h=self.case.h, dx=self.case.dx,
                            dt=dt, t=self.t, step=self.step, c0=self.case.c0,
                            rho0=self.case.rho0, u_ref=self.case.U)
         res = self.shifter.shift(state, ctx)
-        moved, max_shift, self.moved_mask = 0, 0.0, None
+        moved, max_shift = 0, 0.0
         if res.displacement is not None:
             dr = res.displacement
             if not isinstance(dr, np.ndarray) or dr.shape != state.pos.shape:
                 raise ValueError(f"shifter {self.shifter.name} returned a displacement of shape "
                                  f"{getattr(dr, 'shape', type(dr).__name__)}, expected {state.pos.shape}")
-            if not np.isfinite(dr).all():
+            dr = np.ascontiguousarray(dr, dtype=np.float64)
+            bad, moved, max2 = _displacement_stats(dr)
+            if bad:
                 raise ValueError(f"shifter {self.shifter.name} returned a non-finite displacement")
-            mag2 = dr[0] * dr[0] + dr[1] * dr[1]
-            self.moved_mask = mag2 > 0.0
-            moved = int(np.count_nonzero(self.moved_mask))
-            max_shift = math.sqrt(float(mag2.max())) if mag2.size else 0.0
+            max_shift = math.sqrt(max2)
             if res.correct_fields:
                 taylor_correct(state, ctx, dr)
             state.data[0:2] += dr
@@ -188,11 +212,12 @@ class Simulation:
     def snapshot(self) -> dict[str, np.ndarray]:
         """Compact particle picture at the last sample (call after diagnostics())."""
         d, surface = self.state.data, self._sample_surface
-        moved = self.moved_mask if self.moved_mask is not None else np.zeros(self.state.n, bool)
+        dr = self.last.displacement if self.last is not None else None
+        moved = (dr != 0.0).any(axis=0) if dr is not None else np.zeros(self.state.n, bool)
         return {"x": d[0].astype(np.float32), "y": d[1].astype(np.float32),
                 "speed": np.hypot(d[2], d[3]).astype(np.float32),
                 "free_surface": surface.free_surface.copy(), "near_surface": surface.near.copy(),
-                "moved": moved.copy()}
+                "moved": moved}
 
     def finite(self) -> bool:
         return bool(np.isfinite(self.state.data).all())

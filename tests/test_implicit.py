@@ -34,7 +34,8 @@ def to_dense(indptr, indices, data, m):
     for a in range(m):
         for b in range(indptr[a], indptr[a + 1]):
             c = indices[b]
-            out[2 * a:2 * a + 2, 2 * c:2 * c + 2] += data[b]
+            xx, xy, yy = data[b]
+            out[2 * a:2 * a + 2, 2 * c:2 * c + 2] += [[xx, xy], [xy, yy]]
     return out
 
 

@@ -43,7 +43,11 @@ def outward_normal(lxx, lxy, lyy, gx, gy):
     return 0.0, 0.0
 
 
-@njit(cache=True, parallel=True)
+#: IEEE-safe fast-math subset for the pair loops (reciprocals, contraction, reassociation)
+FAST = {"arcp", "contract", "reassoc", "nsz"}
+
+
+@njit(cache=True, parallel=True, fastmath=FAST, error_model="numpy")
 def concentration_sums(x, y, vol, ptr, idx, h, c, gradc, lmat, lam):
     """Fill C (N), grad C (2, N), L (3, N: xx, xy, yy) and lambda (N) in one neighbour sweep."""
     n = x.shape[0]
@@ -60,7 +64,7 @@ def concentration_sums(x, y, vol, ptr, idx, h, c, gradc, lmat, lam):
             rx = x[i] - x[j]
             ry = y[i] - y[j]
             r = math.sqrt(rx * rx + ry * ry)
-            ci += vol[j] * kernels.w(r, h)
+            ci += vol[j] * kernels.w_clipped(r, h)
             f = vol[j] * kernels.dw_over_r(r, h)  # grad_i W_ij V_j = f * (rx, ry)
             gx += f * rx
             gy += f * ry
@@ -76,7 +80,7 @@ def concentration_sums(x, y, vol, ptr, idx, h, c, gradc, lmat, lam):
         lmat[2, i] = lyy
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, fastmath=FAST, error_model="numpy")
 def grad_concentration(x, y, vol, ptr, idx, h, rows, out):
     """grad C_i = sum_j V_j grad_i W_ij for i in rows; out is (2, len(rows)). The inner loop
     of the iterative shifters, which need it on their active rows only."""

@@ -39,8 +39,8 @@ class SurfaceInfo:
         """bool (N,): not free-surface, but within 2h of a free-surface particle (one
         neighbour sweep, done only when asked for)."""
         x, y, ptr, idx, h = self._where
-        out = np.empty(x.shape[0], np.bool_)
-        within_support_of(x, y, ptr, idx, h, self.free_surface, self.free_surface, out)
+        out = np.zeros(x.shape[0], np.bool_)
+        mark_support(x, y, ptr, idx, h, np.flatnonzero(self.free_surface), self.free_surface, out)
         return out
 
 
@@ -88,23 +88,22 @@ def marrone_scan(x, y, ptr, idx, h, lam, normal, out):
 
 
 @njit(cache=True, parallel=True)
-def within_support_of(x, y, ptr, idx, h, trigger, excluded, out):
-    """out[i] = not excluded[i] and (trigger[i] or a trigger particle within 2h of i).
+def mark_support(x, y, ptr, idx, h, triggers, excluded, out):
+    """out[i] = True for every trigger i and every particle within 2h of one, unless
+    excluded[i]; ``out`` comes in zeroed and ``triggers`` is an index array.
 
-    With trigger = excluded = free surface this is the band next to the surface; L-NIIPS
-    flags its particles with it (NIIPS paper, Algorithm 1)."""
+    Loops over the triggers only (the lists are symmetric), so its cost follows their
+    number: a few per cent of the particles for L-NIIPS (NIIPS paper, Algorithm 1) and
+    for the band next to the free surface. Concurrent writes all store True."""
     support2 = 4.0 * h * h
-    for i in prange(x.shape[0]):
-        hit = False
+    for a in prange(triggers.shape[0]):
+        i = triggers[a]
         if not excluded[i]:
-            hit = trigger[i]
-            if not hit:
-                for k in range(ptr[i], ptr[i + 1]):
-                    j = idx[k]
-                    if trigger[j] and (x[i] - x[j]) ** 2 + (y[i] - y[j]) ** 2 < support2:
-                        hit = True
-                        break
-        out[i] = hit
+            out[i] = True
+        for k in range(ptr[i], ptr[i + 1]):
+            j = idx[k]
+            if not excluded[j] and (x[i] - x[j]) ** 2 + (y[i] - y[j]) ** 2 < support2:
+                out[j] = True
 
 
 def detect_surface(state, neighbors, h, method="marrone") -> SurfaceInfo:

@@ -15,7 +15,7 @@ from numba import njit, prange
 from shiftbench import hookimpl, kernels
 from shiftbench.api import Parameter, Solver
 from shiftbench.neighbors import NeighborList
-from shiftbench.sph.kernel_sums import renormalisation_inverse
+from shiftbench.sph.kernel_sums import FAST, renormalisation_inverse
 
 
 @njit(cache=True, inline="always")
@@ -26,8 +26,6 @@ def pressure(rho, rho0, c0, tait):
     return c0 * c0 * (rho - rho0)
 
 
-#: IEEE-safe fast-math subset: reciprocals, contraction, reassociation; NaN/Inf keep their meaning
-FAST = {"arcp", "contract", "reassoc", "nsz"}
 
 
 @njit(cache=True, parallel=True, fastmath=FAST, error_model="numpy")
