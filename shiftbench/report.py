@@ -119,6 +119,48 @@ def phase_table(sm: pd.DataFrame, labels: pd.Series) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def scaling_table(sm: pd.DataFrame, labels: pd.Series) -> pd.DataFrame:
+    """Wall time per step against particle count, per method (median over repetitions),
+    with ns per particle-step (constant when the cost is linear in N) and the exponent of
+    a log-log fit of ms/step against N over the method's resolutions."""
+    sm = sm.assign(label=labels.values)
+    done = sm[sm["status"] == "completed"]
+    rows = []
+    for label, g in done.groupby("label", sort=False):
+        per = g.groupby("n_particles").apply(
+            lambda r: (r["wall_s"] / r["n_steps"]).median(), include_groups=False)
+        exponent = (np.polyfit(np.log(per.index.to_numpy(float)), np.log(per.to_numpy()), 1)[0]
+                    if len(per) >= 2 else np.nan)
+        for n, sec in per.items():
+            rows.append({"label": label, "n_particles": int(n), "ms_per_step": 1e3 * sec,
+                         "ns_per_particle_step": 1e9 * sec / n, "exponent": exponent})
+    return pd.DataFrame(rows)
+
+
+def _scaling_figure(scal: pd.DataFrame, out: Path) -> list[str]:
+    """fig4: ms per step against N, log-log, with a slope-1 guide."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    for label, g in scal.groupby("label", sort=False):
+        axes[0].loglog(g["n_particles"], g["ms_per_step"], "o-", lw=1, ms=4,
+                       label=f"{label} (N^{g['exponent'].iloc[0]:.2f})")
+        axes[1].semilogx(g["n_particles"], g["ns_per_particle_step"], "o-", lw=1, ms=4, label=label)
+    n = np.array([scal["n_particles"].min(), scal["n_particles"].max()], float)
+    first = scal.iloc[scal["n_particles"].argmin()]
+    axes[0].loglog(n, first["ms_per_step"] * n / n[0], "k:", lw=0.8, label="linear in N")
+    axes[0].set(xlabel="particles N", ylabel="wall time per step [ms]", title="cost per step")
+    axes[1].set(xlabel="particles N", ylabel="ns per particle-step", ylim=(0, None),
+                title="cost per particle (flat = linear scaling)")
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    for ext in ("png", "pdf"):
+        fig.savefig(out / f"fig4_scaling.{ext}", dpi=150)
+    plt.close(fig)
+    return ["fig4_scaling"]
+
+
 def _markdown(df: pd.DataFrame, percent: tuple[str, ...] = (), digits: int = 3) -> str:
     if df.empty:
         return "(nothing to show: no completed runs with a no_shifting reference at the same dx)\n"
@@ -310,12 +352,22 @@ def build(results_dir: Path, out: Path | None = None, registry=None, command: st
     if sm["dx"].nunique() > 1:
         labels_by_run = {rid: f"{lab} dx={dx:g}" for rid, lab, dx in zip(sm["run_id"], labels, sm["dx"])}
     figs = _figures(ts, labels_by_run, out) + _particle_figures(results_dir, sm, labels_by_run, out)
+    tables = "* [Table II](table2.md)\n* [Accuracy](accuracy.md)\n"
+    if sm["n_particles"].nunique() >= 3:
+        scal = scaling_table(sm, labels)
+        scal.to_csv(out / "scaling.csv", index=False)
+        (out / "scaling.md").write_text(
+            "# Cost per step against particle count\n\nWall time per step (solver + shifting, "
+            "compilation excluded), median over repetitions; exponent = slope of a log-log fit "
+            "of ms/step against N.\n\n" + _markdown(scal))
+        figs += _scaling_figure(scal, out)
+        tables += "* [Scaling](scaling.md)\n"
     (out / "index.md").write_text(
         "# shiftbench report\n\n"
         f"* results: `{results_dir}`\n* command: `{command}`\n"
         f"* machine: {platform.machine()}, {platform.processor() or 'cpu'}, "
         f"threads {sorted(set(sm['threads']))}\n"
         f"* versions: {', '.join(f'{k} {v}' for k, v in versions().items())}\n\n"
-        "## Tables\n\n* [Table II](table2.md)\n* [Accuracy](accuracy.md)\n\n## Figures\n\n"
+        "## Tables\n\n" + tables + "\n## Figures\n\n"
         + "".join(f"![{f}]({f}.png)\n\n" for f in figs))
     return out

@@ -54,6 +54,18 @@ def load(name_or_path: str) -> dict:
     return spec
 
 
+def sweep(case_params: dict) -> list[dict]:
+    """Case parameters with list values expanded into their product, in the listed order:
+    ``{dx = [0.04, 0.02], t_end = 1}`` gives two points."""
+    points = [{}]
+    for key, value in case_params.items():
+        values = value if isinstance(value, list) else [value]
+        if not values:
+            raise ParameterError(f"suite: case parameter '{key}' has an empty list")
+        points = [{**p, key: v} for p in points for v in values]
+    return points
+
+
 def plan(suite: dict, registry, profile: str | None = None, shifters: list[str] | None = None,
          repeat: int | None = None) -> tuple[list[RunSpec], dict]:
     """The run specs of a suite (interleaved by repetition) and the resolved settings."""
@@ -76,11 +88,12 @@ def plan(suite: dict, registry, profile: str | None = None, shifters: list[str] 
     names = shifters or list(suite["shifters"])
     specs = []
     for rep in range(int(settings.get("repeat", 1))):
-        for name in dict.fromkeys(names):
-            spec = RunSpec(suite["case"], name, settings.get("solver", "wcsph"), case_params,
-                           solver_params, params.get(name, {}), rep,
-                           float(settings.get("sample_dt", 0.05)))
-            build_components(registry, spec)  # checks names and parameters before any run
-            specs.append(spec)
+        for point in sweep(case_params):
+            for name in dict.fromkeys(names):
+                spec = RunSpec(suite["case"], name, settings.get("solver", "wcsph"), point,
+                               solver_params, params.get(name, {}), rep,
+                               float(settings.get("sample_dt", 0.05)))
+                build_components(registry, spec)  # checks names and parameters before any run
+                specs.append(spec)
     settings["profile"] = profile
     return specs, settings

@@ -1,10 +1,12 @@
-"""pytest-benchmark: one solver step and one shift call per shifter on droplets of about
-8k (dx = 0.02) and 31k (dx = 0.01) particles, grouped by size. Not part of the default
+"""pytest-benchmark: one solver step, one right-hand side, one neighbour-list build and one
+shift call per shifter on droplets of about 8k (dx = 0.02) and 31k (dx = 0.01) particles,
+grouped by size. Not part of the default
 test run; see README ("Benchmarks"). Numba compilation happens in the fixture, untimed."""
 import numpy as np
 import pytest
 
 from shiftbench.api import ShiftContext
+from shiftbench.neighbors import NeighborList, count_within
 from shiftbench.registry import load
 from shiftbench.runner import RunSpec, Simulation, build_components
 
@@ -28,6 +30,28 @@ def test_solver_step(benchmark, droplet):
     benchmark.group = f"droplet {size}"
     benchmark.extra_info["particles"] = sim.state.n
     benchmark(sim.solver.step, sim.state, sim.dt)
+
+
+def test_rates(benchmark, droplet):
+    """One right-hand side (two pair passes, no list rebuild): pair interactions per second
+    = particles x neighbours within 2h / time, in extra_info."""
+    size, sim = droplet
+    state, solver = sim.state, sim.solver
+    out = np.empty_like(state.data)
+    solver.rates(state.data, state.mass, out)
+    benchmark.group = f"droplet {size}"
+    nl = solver.neighbors(state)
+    pairs = count_within(state.data[0], state.data[1], nl.ptr, nl.idx, 2.0 * sim.case.h)
+    benchmark.extra_info.update(particles=state.n, pairs_within_2h=int(pairs))
+    benchmark(solver.rates, state.data, state.mass, out)
+
+
+def test_neighbor_build(benchmark, droplet):
+    size, sim = droplet
+    nl = NeighborList(sim.solver.nlist.support, sim.solver.nlist.skin)
+    benchmark.group = f"droplet {size}"
+    benchmark.extra_info["particles"] = sim.state.n
+    benchmark(nl.rebuild, sim.state.pos)
 
 
 @pytest.mark.parametrize("name", REGISTRY.names("shifters"))
