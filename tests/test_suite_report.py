@@ -79,3 +79,39 @@ def test_suite_resumes_and_reports(tmp_path):
     assert set(acc.label) == {"no_shifting", "delta_plus[max_shift=0.01]", "lniips"}
     assert shiftbench("report", str(tmp_path)).returncode == 2
     assert shiftbench("suite").returncode == 2
+
+
+def test_list_valued_case_parameters_sweep(registry):
+    assert suite.sweep({"dx": [0.04, 0.02], "t_end": 1.0}) == [
+        {"dx": 0.04, "t_end": 1.0}, {"dx": 0.02, "t_end": 1.0}]
+    with pytest.raises(ParameterError, match="'dx' has an empty list"):
+        suite.sweep({"dx": []})
+    runs, settings = suite.plan(suite.load("scaling"), registry)
+    assert settings["profile"] == "sweep" and len(runs) == 4 * 5
+    assert [r.case_params["dx"] for r in runs[::5]] == [0.04, 0.02, 0.01, 0.005]
+    assert [r.shifter for r in runs[:5]] == ["no_shifting", "delta_plus", "niips", "lniips",
+                                            "ips_diagonal"]
+
+
+SWEEP = """
+name = "tiny-sweep"
+case = "oscillating_droplet"
+shifters = ["no_shifting"]
+threads = 1
+[profiles.tiny]
+case = { dx = [0.2, 0.14, 0.1], t_end = 0.05 }
+"""
+
+
+def test_sweep_report_has_the_scaling_table(tmp_path):
+    run_file = tmp_path / "sweep.toml"
+    run_file.write_text(SWEEP)
+    out = tmp_path / "res"
+    res = shiftbench("suite", str(run_file), "--profile", "tiny", "--output", str(out))
+    assert res.returncode == 0, res.stderr
+    scal = pd.read_csv(out / "report" / "scaling.csv")
+    assert list(scal.label) == ["no_shifting"] * 3
+    assert scal.n_particles.is_monotonic_increasing and scal.n_particles.nunique() == 3
+    assert (scal.ms_per_step > 0).all() and scal.exponent.notna().all()
+    assert (out / "report" / "fig4_scaling.png").exists()
+    assert "[Scaling](scaling.md)" in (out / "report" / "index.md").read_text()
