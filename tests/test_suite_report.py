@@ -99,7 +99,7 @@ case = "oscillating_droplet"
 shifters = ["no_shifting"]
 threads = 1
 [profiles.tiny]
-case = { dx = [0.2, 0.14, 0.1], t_end = 0.05 }
+case = { dx = [0.1, 0.08, 0.06], t_end = 0.05 }
 """
 
 
