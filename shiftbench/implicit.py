@@ -135,22 +135,16 @@ def _cg_direction(p, r, beta):
 
 
 @njit(cache=True)
-def cg(indptr, indices, data, rhs, rtol, maxiter, x0=None):
-    """Conjugate gradients for the SPD block system A x = rhs (m, 2) from x0 (default 0),
-    fused vector updates, no temporaries inside the iteration.
+def cg(indptr, indices, data, rhs, rtol, maxiter):
+    """Conjugate gradients for the SPD block system A x = rhs (m, 2) from x = 0, fused
+    vector updates, no temporaries inside the iteration.
 
     Returns (x, iterations, relative residual |r| / |rhs|)."""
     bnorm = math.sqrt(np.sum(rhs * rhs))
-    if x0 is None:
-        x = np.zeros_like(rhs)
-        r = rhs.copy()
-    else:
-        x = x0.copy()
-        r = np.empty_like(rhs)
-        bsr_matvec(indptr, indices, data, x, r)
-        r[:] = rhs - r
+    x = np.zeros_like(rhs)
     if bnorm == 0.0:
-        return np.zeros_like(rhs), 0, 0.0
+        return x, 0, 0.0
+    r = rhs.copy()
     p = r.copy()
     ap = np.empty_like(rhs)
     rr = np.sum(r * r)

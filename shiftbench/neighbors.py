@@ -20,8 +20,8 @@ MAX_MEAN_NEIGHBORS = 400
 def _bin_particles(x, y, cell):
     """Counting sort of the particles by cell (row-major, cell side ``cell``): the cell
     grid, start[c] (first sorted slot of cell c), order (particle at each slot) and the
-    coordinates in that order, so that a row of three neighbouring cells is one
-    contiguous slice of xs, ys."""
+    coordinates in that order, so that a row of neighbouring cells is one contiguous
+    slice of xs, ys."""
     n = x.shape[0]
     xmin, ymin = x.min(), y.min()
     nx = int((x.max() - xmin) / cell) + 1
@@ -52,6 +52,12 @@ def _bin_particles(x, y, cell):
 CELL_SPLIT = 2
 
 
+@njit(cache=True, inline="always")
+def _stencil_row(start, nx, cx, gy, split):
+    """Sorted-slot range [lo, hi) of the cells cx - split .. cx + split of cell row gy."""
+    return start[gy * nx + max(cx - split, 0)], start[gy * nx + min(cx + split, nx - 1) + 1]
+
+
 @njit(cache=True, parallel=True)
 def _count(xs, ys, radius, xmin, ymin, nx, ny, start, order, ptr, split):
     """ptr[i + 1] = number of neighbours of particle i. The loop runs over sorted slots,
@@ -67,8 +73,8 @@ def _count(xs, ys, radius, xmin, ymin, nx, ny, start, order, ptr, split):
         cy = int((yi - ymin) / cell)
         k = 0
         for gy in range(max(cy - split, 0), min(cy + split + 1, ny)):
-            for s in range(start[gy * nx + max(cx - split, 0)],
-                           start[gy * nx + min(cx + split, nx - 1) + 1]):
+            lo, hi = _stencil_row(start, nx, cx, gy, split)
+            for s in range(lo, hi):
                 dx = xi - xs[s]
                 dy = yi - ys[s]
                 k += dx * dx + dy * dy < r2max
@@ -91,8 +97,8 @@ def _fill(xs, ys, radius, xmin, ymin, nx, ny, start, order, ptr, idx, split, chu
             cy = int((yi - ymin) / cell)
             m = 0
             for gy in range(max(cy - split, 0), min(cy + split + 1, ny)):
-                for s in range(start[gy * nx + max(cx - split, 0)],
-                               start[gy * nx + min(cx + split, nx - 1) + 1]):
+                lo, hi = _stencil_row(start, nx, cx, gy, split)
+                for s in range(lo, hi):
                     dx = xi - xs[s]
                     dy = yi - ys[s]
                     buf[m] = s
@@ -119,7 +125,8 @@ def build_csr(x, y, radius, split=CELL_SPLIT):
         for gx in range(nx):
             a = 0
             for ry in range(max(gy - split, 0), min(gy + split + 1, ny)):
-                a += start[ry * nx + min(gx + split, nx - 1) + 1] - start[ry * nx + max(gx - split, 0)]
+                lo, hi = _stencil_row(start, nx, gx, ry, split)
+                a += hi - lo
             most = max(most, a)
     _fill(xs, ys, radius, xmin, ymin, nx, ny, start, order, ptr, idx, split, 64, most + 1)
     return ptr, idx
