@@ -131,6 +131,23 @@ def test_still_pool_stays_still(registry, name):
         assert m["max_speed_ratio"] < 0.01
 
 
+def test_still_pool_under_delta_plus_scaled_by_the_flow_speed(registry):
+    """What sets the pool in motion under delta_plus is the shift's amplitude, not where it
+    acts: with Ma taken from the current max speed (velocity = max) in place of the case's
+    sqrt(g H), the same shift law keeps the pool still (0.48 % of sqrt(g H) at 2 s, measured;
+    3.5 % with the default); docs/equations.md §9.5."""
+    case, solver, shifter = build_components(
+        registry, RunSpec("hydrostatic_tank", "delta_plus", case_params={"dx": 0.05, "t_end": 2.0},
+                          shifter_params={"velocity": "max"}))
+    sim = Simulation(case, solver, shifter)
+    while sim.t < case.t_end - 1e-12:
+        sim.advance(min(sim.dt, case.t_end - sim.t))
+    m = case.measure(sim.state, sim.t)
+    assert m["fluid_in_walls"] == 0
+    assert m["max_speed_ratio"] < 0.01
+    assert m["surface_height_spread"] < 0.05
+
+
 def test_the_tank_carries_the_weight_of_the_pool(registry):
     """The fluid's force on the walls of a pool at rest: F_y = -rho0 g W H (the weight) to
     2 %, F_x = 0 by symmetry; at t = 0 and after 0.3 s of the solver."""
