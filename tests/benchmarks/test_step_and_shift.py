@@ -44,6 +44,10 @@ def test_rates(benchmark, droplet):
     pairs = count_within(state.data[0], state.data[1], nl.ptr, nl.idx, nl.period, 2.0 * sim.case.h)
     benchmark.extra_info.update(particles=state.n, pairs_within_2h=int(pairs))
     benchmark(solver.rates, state.data, state.mass, out)
+    stats = benchmark.stats.stats
+    # the solver's pair rate [pairs/s] at the fastest and the median round
+    benchmark.extra_info.update(pairs_per_second_best=pairs / stats.min,
+                                pairs_per_second_median=pairs / stats.median)
 
 
 def test_neighbor_build(benchmark, droplet):
