@@ -154,3 +154,25 @@ def test_clipped_pressure_carries_no_tension(registry, negative_pressure):
         assert accel > 0.1 * case.c0 ** 2 * 0.01 / case.dx  # the tension's scale
     else:
         assert accel < 1e-12
+
+
+def test_density_gradient_once_per_step_is_close_to_every_stage(registry):
+    """density_gradient = first_stage reuses the step's first <grad rho> in stages 2-4.
+    Measured at dx = 0.05 after 100 steps: positions within 3.1e-4 dx of the every-stage
+    run, density within 6e-5 (and at dx = 0.01 over 0.4 s the axis errors agree to 7e-8);
+    setting the gradient to zero in stages 2-4 instead moves them by 1.4e-2 dx and 1.6e-4.
+    The bounds sit between the two; and the positions differ (the option acts)."""
+    runs = {}
+    for choice in ("every_stage", "first_stage"):
+        case, solver, shifter = build_components(registry, RunSpec(
+            "oscillating_droplet", "no_shifting", case_params={"dx": 0.05},
+            solver_params={"density_gradient": choice}))
+        sim = Simulation(case, solver, shifter)
+        for _ in range(100):
+            sim.advance(sim.dt)
+        runs[choice] = sim
+    a, b = runs["every_stage"].state, runs["first_stage"].state
+    dx = runs["every_stage"].case.dx
+    difference = np.abs(a.pos - b.pos).max() / dx
+    assert 0.0 < difference < 2e-3
+    assert np.abs(a.data[4] - b.data[4]).max() < 1e-4 * a.data[4].max()

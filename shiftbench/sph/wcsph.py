@@ -168,6 +168,16 @@ def _pressure_and_density_gradient(data, mass, ptr, idx, period, h, c0, rho0, ta
         grho[1, i] = lxy * gx + lyy * gy
 
 
+@njit(cache=True, parallel=True)
+def _pressure_and_volume(data, mass, c0, rho0, tait, p_min, p, vol):
+    """p_i and V_i = m_i/rho_i only: the stages that reuse the step's <grad rho>
+    (density_gradient = first_stage)."""
+    rho = data[4]
+    for i in prange(rho.shape[0]):
+        p[i] = pressure(rho[i], rho0, c0, tait, p_min)
+        vol[i] = mass[i] / rho[i]
+
+
 def _wall_rates(walls, fields, i, xi, yi, ui, vi, rhoi, pi, px, py, ipx, ipy, h, visc, eta2,
                 morris_nu, approaching_only, viscous):
     """The wall neighbours' share of fluid particle i's velocity divergence and pressure and
@@ -351,6 +361,11 @@ class WCSPH(Solver):
                                "pairs only (monaghan), or Morris et al. 1997 with the case's nu "
                                "(morris)", choices=("delta_sph", "monaghan", "morris")),
         "skin": Parameter(0.5, "dx", "Verlet skin of the neighbour list", low=0.0),
+        "density_gradient": Parameter("every_stage", "-", "<grad rho> of the density diffusion: "
+                                      "computed at every RK4 stage (every_stage, Antuono 2012), "
+                                      "or at a step's first stage and reused by the other three "
+                                      "(first_stage: one pair pass fewer per later stage); "
+                                      "docs/equations.md §4.3", choices=("every_stage", "first_stage")),
         # Morris et al. (1997) give 0.125; with the alpha form at alpha = 1.07 (Taylor-Green,
         # L/dx = 200) 0.125 diverged at t = 0.14 s and 0.0625 ran (measured, RK4)
         "viscous_cfl": Parameter(0.0625, "-", "viscous time-step limit dt <= viscous_cfl h^2 / nu",
@@ -435,6 +450,7 @@ class WCSPH(Solver):
         #: wall seconds per phase, summed over the run (the runner puts them in the summary)
         self.timings = {"neighbor_search": 0.0, "density_gradient_pass": 0.0, "rate_pass": 0.0}
         self._grho = np.empty((2, n))
+        self._reuse_gradient = False  # True in stages 2-4 with density_gradient = first_stage
         self.t = 0.0
         self.walls = state.walls
         self._slip = case.wall_slip if self.wall_slip == "case" else self.wall_slip
@@ -524,9 +540,13 @@ class WCSPH(Solver):
         nl = self.nlist.update(data[0:2], w)
         t1 = perf_counter()
         tait = self.eos == "tait"
-        _pressure_and_density_gradient(data, mass, nl.ptr, nl.idx, nl.period, self.h, self.c0,
-                                       self.rho0, tait, self._eos.p_min, self._p, self._vol,
-                                       self._grho)
+        if self._reuse_gradient:
+            _pressure_and_volume(data, mass, self.c0, self.rho0, tait, self._eos.p_min, self._p,
+                                 self._vol)
+        else:
+            _pressure_and_density_gradient(data, mass, nl.ptr, nl.idx, nl.period, self.h,
+                                           self.c0, self.rho0, tait, self._eos.p_min, self._p,
+                                           self._vol, self._grho)
         t2 = perf_counter()
         if w is not None:
             _wall_extrapolation(data, self._p, nl.period, w.pos[0], w.pos[1], nl.fluid_ptr,
@@ -557,11 +577,15 @@ class WCSPH(Solver):
         y0[:] = state.data
         self.rates(y0, state.mass, k, t)                      # k1
         _rk4_stage(y0, k, acc, ys, dt / 6.0, 0.5 * dt, True)
-        self.rates(ys, state.mass, k, t + 0.5 * dt)           # k2
-        _rk4_stage(y0, k, acc, ys, dt / 3.0, 0.5 * dt, False)
-        self.rates(ys, state.mass, k, t + 0.5 * dt)           # k3
-        _rk4_stage(y0, k, acc, ys, dt / 3.0, dt, False)
-        self.rates(ys, state.mass, k, t + dt)                 # k4
+        self._reuse_gradient = self.density_gradient == "first_stage"
+        try:
+            self.rates(ys, state.mass, k, t + 0.5 * dt)       # k2
+            _rk4_stage(y0, k, acc, ys, dt / 3.0, 0.5 * dt, False)
+            self.rates(ys, state.mass, k, t + 0.5 * dt)       # k3
+            _rk4_stage(y0, k, acc, ys, dt / 3.0, dt, False)
+            self.rates(ys, state.mass, k, t + dt)             # k4
+        finally:
+            self._reuse_gradient = False
         _rk4_final(y0, k, acc, dt / 6.0, state.data)
         self.nlist.wrap(state.data[0:2])
         self.t = t + dt
