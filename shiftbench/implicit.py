@@ -18,7 +18,9 @@ Free-surface handling (docs/equations.md §6.5), parameter ``free_surface``:
 ``project``   (a) tangential projection of grad C for particles within 2h of the surface;
 ``band``      (b) particles with lambda <= 0.75 are fixed as well;
 ``reference`` (c) grad C minus the truncation gradient of an ideal half-plane lattice at
-              the particle's depth below the surface (along its normal).
+              the particle's depth below the surface (along its normal); with
+              ``reference_at_walls = project``, (a) where a wall lies within 2h (there the
+              support is no half-plane).
 """
 from __future__ import annotations
 
@@ -219,6 +221,10 @@ IMPLICIT_PARAMETERS = {
     "free_surface": Parameter("literal", "-", "free-surface treatment (docs/equations.md §6.5)",
                               choices=FREE_SURFACE_MODES),
     "surface_detector": Parameter("marrone", "-", "free-surface detector", choices=("marrone", "lambda")),
+    "reference_at_walls": Parameter("half_plane", "-", "free_surface = reference next to a wall "
+                                    "(within 2h): the half-plane gradient as elsewhere, or the "
+                                    "projection of 'project' (docs/equations.md §6.5)",
+                                    choices=("half_plane", "project")),
     "taylor_correction": TAYLOR_CORRECTION,
 }
 
@@ -244,26 +250,29 @@ class ImplicitShifter(Shifter):
                       if self.free_surface == "reference" else None)
 
     # ------------------------------------------------------------------------------------------
-    def _mitigate(self, g, rows, surface, near, depth):
-        """Apply the free-surface treatment to grad C (2, len(rows)) in place; returns g."""
+    def _mitigate(self, g, rows, surface, near, depth, walled):
+        """Apply the free-surface treatment to grad C (2, len(rows)) in place; returns g.
+        ``walled`` (N,) bool or None: particles with a wall within 2h, where ``reference``
+        projects (reference_at_walls = project; docs/equations.md §6.5)."""
         mode = self.free_surface
         if mode == "project":
-            sel = near[rows]
-            n = surface.normal[:, rows[sel]]
-            g[:, sel] -= (g[:, sel] * n).sum(axis=0) * n
+            _project(g, near[rows], rows, surface.normal)
         elif mode == "reference":
             sel = near[rows]
+            if walled is not None:
+                _project(g, sel & walled[rows], rows, surface.normal)
+                sel &= ~walled[rows]
             k = np.clip(depth[rows[sel]], 0, self.g_ref.shape[0] - 1)
             # the lattice truncation gradient points inward (-n): remove it
             g[:, sel] += self.g_ref[k] * surface.normal[:, rows[sel]]
         return g
 
-    def _rhs(self, x, vol, nl, h, rows, surface, near, depth):
+    def _rhs(self, x, vol, nl, h, rows, surface, near, depth, walled):
         """grad C on rows at positions x, with the free-surface treatment applied."""
         g = np.empty((2, rows.shape[0]))
         grad_concentration(x[0], x[1], vol, nl.ptr, nl.idx, nl.period, nl.wall_terms, h, rows,
                        g)
-        return self._mitigate(g, rows, surface, near, depth)
+        return self._mitigate(g, rows, surface, near, depth, walled)
 
     def shift(self, state, ctx) -> ShiftResult:
         h, dx = ctx.h, ctx.dx
@@ -274,15 +283,18 @@ class ImplicitShifter(Shifter):
         near = depth = None
         if self.free_surface in ("project", "reference"):
             near = surface.near
+        walled = None
         if self.free_surface == "reference":
             depth = _depth_layers(state.pos, ctx.neighbors, dx, surface.free_surface, near)
+            if self.reference_at_walls == "project":
+                walled = _wall_within(state.pos, ctx.neighbors, h, near)
         vol = state.volume
         x = state.pos.copy()
         nl = ctx.neighbors
         free = np.flatnonzero(~excluded)
 
         # grad C at the current positions: the free-surface detector's kernel sums have it
-        g = self._mitigate(surface.gradc[:, free], free, surface, near, depth)
+        g = self._mitigate(surface.gradc[:, free], free, surface, near, depth, walled)
         hg = h * np.hypot(g[0], g[1])
         if self.localized:
             rows = self._flags(x, nl, h, free, hg, excluded)
@@ -311,12 +323,12 @@ class ImplicitShifter(Shifter):
             residual = self._last_residual
             nl = nl.update(x)
             if self.localized and self.params.get("rebuild", False):
-                g_free = self._rhs(x, vol, nl, h, free, surface, near, depth)
+                g_free = self._rhs(x, vol, nl, h, free, surface, near, depth, walled)
                 new_rows = self._flags(x, nl, h, free, h * np.hypot(*g_free), excluded)
                 s = _regrid(s, rows, new_rows, state.n)
                 rows = new_rows
                 flagged[rows] = True
-            g = self._rhs(x, vol, nl, h, rows, surface, near, depth)
+            g = self._rhs(x, vol, nl, h, rows, surface, near, depth, walled)
             hg = h * np.hypot(g[0], g[1])
             err = float(hg.max()) if rows.size else 0.0
         dr = np.zeros((2, state.n))
@@ -348,6 +360,39 @@ class ImplicitShifter(Shifter):
                             self.cg_maxiter)
         self._last_iters, self._last_residual = it, res
         return y.T / vol_rows
+
+
+def _project(g, sel, rows, normal):
+    """Remove the normal component of g (2, len(rows)) on the rows selected by sel."""
+    n = normal[:, rows[sel]]
+    g[:, sel] -= (g[:, sel] * n).sum(axis=0) * n
+
+
+@njit(cache=True, parallel=True)
+def _wall_within_kernel(x, y, period, wx, wy, wptr, widx, h, rows, out):
+    px, py, ipx, ipy = kernels.period_terms(period)
+    support2 = 4.0 * h * h
+    for a in prange(rows.shape[0]):
+        i = rows[a]
+        for k in range(wptr[i], wptr[i + 1]):
+            w = widx[k]
+            rx = kernels.min_image(x[i] - wx[w], px, ipx)
+            ry = kernels.min_image(y[i] - wy[w], py, ipy)
+            if rx * rx + ry * ry < support2:
+                out[i] = True
+                break
+
+
+def _wall_within(pos, nl, h, near):
+    """bool (N,): ``near`` particles with a wall particle within 2h; None without walls."""
+    terms = nl.wall_terms
+    if terms is None:
+        return None
+    wx, wy, _, wptr, widx = terms
+    out = np.zeros(pos.shape[1], np.bool_)
+    _wall_within_kernel(pos[0], pos[1], nl.period, wx, wy, wptr, widx, h, np.flatnonzero(near),
+                        out)
+    return out
 
 
 def _regrid(s, rows, new_rows, n):
