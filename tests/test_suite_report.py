@@ -39,7 +39,7 @@ def test_builtin_table2_suite_plans_interleaved_runs(registry):
 
 
 def test_bad_suites_are_clear_errors(tmp_path, registry):
-    with pytest.raises(ParameterError, match="unknown suite 'nope' \\(known: dam_break, "
+    with pytest.raises(ParameterError, match="unknown suite 'nope' \\(known: cost, dam_break, "
                        "elliptical_drop, hydrostatic_tank, impinging_jet, lniips_variants, "
                        "moving_square, "
                        "scaling, table2, taylor_green, all"):
