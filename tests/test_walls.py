@@ -108,17 +108,23 @@ SHIFTERS = ["no_shifting", "delta_plus", "niips", "lniips", "ips_diagonal"]
 STILLNESS_FAILS = {"delta_plus": 0.035, "niips": 0.011, "lniips": 0.071}  # lniips: 0.042-0.071
 
 
+def _pool_after_two_seconds(registry, name, **shifter_params):
+    """The still pool (dx = 0.05) run for 2 s under a shifter: the case's metrics at the end."""
+    case, solver, shifter = build_components(registry, RunSpec(
+        "hydrostatic_tank", name, case_params={"dx": 0.05, "t_end": 2.0},
+        shifter_params=shifter_params))
+    sim = Simulation(case, solver, shifter)
+    while sim.t < case.t_end - 1e-12:
+        sim.advance(min(sim.dt, case.t_end - sim.t))
+    return case.measure(sim.state, sim.t)
+
+
 @pytest.mark.parametrize("name", SHIFTERS)
 def test_still_pool_stays_still(registry, name):
     """Hydrostatic tank for 2 s: no fluid inside a wall, the wall pressure within 5 % of
     rho0 g (H - y), the surface within 0.2 dx of flat; and for the no-op shifter the pool at
     rest (max speed below 1 % of sqrt(g H), surface within 0.05 dx)."""
-    case, solver, shifter = build_components(
-        registry, RunSpec("hydrostatic_tank", name, case_params={"dx": 0.05, "t_end": 2.0}))
-    sim = Simulation(case, solver, shifter)
-    while sim.t < case.t_end - 1e-12:
-        sim.advance(min(sim.dt, case.t_end - sim.t))
-    m = case.measure(sim.state, sim.t)
+    m = _pool_after_two_seconds(registry, name)
     assert m["fluid_in_walls"] == 0
     assert m["wall_pressure_error"] < 0.05
     if name == "no_shifting":
@@ -154,13 +160,7 @@ def test_reference_projected_at_walls_leaves_the_pool_at_rest(registry, name):
     dr = _pool_shift_at_rest(registry, name, free_surface="reference", reference_at_walls="project")
     assert np.abs(dr).max() < 1e-9
     if name == "lniips":
-        case, solver, shifter = build_components(registry, RunSpec(
-            "hydrostatic_tank", name, case_params={"dx": 0.05, "t_end": 2.0},
-            shifter_params={"reference_at_walls": "project"}))
-        sim = Simulation(case, solver, shifter)
-        while sim.t < case.t_end - 1e-12:
-            sim.advance(min(sim.dt, case.t_end - sim.t))
-        m = case.measure(sim.state, sim.t)
+        m = _pool_after_two_seconds(registry, name, reference_at_walls="project")
         assert m["max_speed_ratio"] < 0.01
         assert m["fluid_in_walls"] == 0
 
@@ -170,13 +170,7 @@ def test_still_pool_under_delta_plus_scaled_by_the_flow_speed(registry):
     acts: with Ma taken from the current max speed (velocity = max) in place of the case's
     sqrt(g H), the same shift law keeps the pool still (0.48 % of sqrt(g H) at 2 s, measured;
     3.5 % with the default); docs/equations.md §9.5."""
-    case, solver, shifter = build_components(
-        registry, RunSpec("hydrostatic_tank", "delta_plus", case_params={"dx": 0.05, "t_end": 2.0},
-                          shifter_params={"velocity": "max"}))
-    sim = Simulation(case, solver, shifter)
-    while sim.t < case.t_end - 1e-12:
-        sim.advance(min(sim.dt, case.t_end - sim.t))
-    m = case.measure(sim.state, sim.t)
+    m = _pool_after_two_seconds(registry, "delta_plus", velocity="max")
     assert m["fluid_in_walls"] == 0
     assert m["max_speed_ratio"] < 0.01
     assert m["surface_height_spread"] < 0.05
