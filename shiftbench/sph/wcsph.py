@@ -134,15 +134,20 @@ def _wall_forces(data, mass, p, period, wx, wy, wvol, fptr, fidx, wp, wrho, wvvi
 
 
 @njit(cache=True, parallel=True, fastmath=FAST, error_model="numpy")
-def _pressure_and_density_gradient(data, mass, ptr, idx, period, h, c0, rho0, tait, p_min, p,
-                                   vol, grho):
-    """p_i, V_i = m_i/rho_i and <grad rho>_i^L = L_i sum_j (rho_j - rho_i) grad_i W_ij V_j
-    (docs/equations.md §2)."""
-    x, y, rho = data[0], data[1], data[4]
-    px, py, ipx, ipy = kernels.period_terms(period)
-    for i in prange(x.shape[0]):
+def _pressure_and_volume(data, mass, c0, rho0, tait, p_min, p, vol):
+    """p_i and V_i = m_i/rho_i, at every stage (the density-gradient pass may be skipped)."""
+    rho = data[4]
+    for i in prange(rho.shape[0]):
         p[i] = pressure(rho[i], rho0, c0, tait, p_min)
         vol[i] = mass[i] / rho[i]
+
+
+@njit(cache=True, parallel=True, fastmath=FAST, error_model="numpy")
+def _density_gradient(data, vol, ptr, idx, period, h, grho):
+    """<grad rho>_i^L = L_i sum_j (rho_j - rho_i) grad_i W_ij V_j (docs/equations.md §2),
+    with the volumes of :func:`_pressure_and_volume`."""
+    x, y, rho = data[0], data[1], data[4]
+    px, py, ipx, ipy = kernels.period_terms(period)
     for i in prange(x.shape[0]):
         xi, yi, rhoi = x[i], y[i], rho[i]
         gx = 0.0
@@ -166,16 +171,6 @@ def _pressure_and_density_gradient(data, mass, ptr, idx, period, h, c0, rho0, ta
         lxx, lxy, lyy, lam = renormalisation_inverse(mxx, mxy, myy)
         grho[0, i] = lxx * gx + lxy * gy
         grho[1, i] = lxy * gx + lyy * gy
-
-
-@njit(cache=True, parallel=True)
-def _pressure_and_volume(data, mass, c0, rho0, tait, p_min, p, vol):
-    """p_i and V_i = m_i/rho_i only: the stages that reuse the step's <grad rho>
-    (density_gradient = first_stage)."""
-    rho = data[4]
-    for i in prange(rho.shape[0]):
-        p[i] = pressure(rho[i], rho0, c0, tait, p_min)
-        vol[i] = mass[i] / rho[i]
 
 
 def _wall_rates(walls, fields, i, xi, yi, ui, vi, rhoi, pi, px, py, ipx, ipy, h, visc, eta2,
@@ -540,13 +535,10 @@ class WCSPH(Solver):
         nl = self.nlist.update(data[0:2], w)
         t1 = perf_counter()
         tait = self.eos == "tait"
-        if self._reuse_gradient:
-            _pressure_and_volume(data, mass, self.c0, self.rho0, tait, self._eos.p_min, self._p,
-                                 self._vol)
-        else:
-            _pressure_and_density_gradient(data, mass, nl.ptr, nl.idx, nl.period, self.h,
-                                           self.c0, self.rho0, tait, self._eos.p_min, self._p,
-                                           self._vol, self._grho)
+        _pressure_and_volume(data, mass, self.c0, self.rho0, tait, self._eos.p_min, self._p,
+                             self._vol)
+        if not self._reuse_gradient:  # density_gradient = first_stage skips stages 2-4
+            _density_gradient(data, self._vol, nl.ptr, nl.idx, nl.period, self.h, self._grho)
         t2 = perf_counter()
         if w is not None:
             _wall_extrapolation(data, self._p, nl.period, w.pos[0], w.pos[1], nl.fluid_ptr,
