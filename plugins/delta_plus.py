@@ -36,7 +36,9 @@ def _ipow(b, n):
 def _wall_shift_sum(walls, wrho, i, xi, yi, rhoi, px, py, ipx, ipy, h, w_dx, R, n_exp):
     """The wall neighbours' share of particle i's shift sum (compiled code only; zeros and
     no code for walls None)."""
-    raise NotImplementedError("_wall_shift_sum is used inside numba-compiled loops only")
+    if walls is None:  # the pure-Python run of a fluid-only loop (shiftbench.selfcheck)
+        return 0.0, 0.0
+    raise NotImplementedError("_wall_shift_sum with walls is used inside numba-compiled loops only")
 
 
 @overload(_wall_shift_sum, inline="always")
@@ -62,8 +64,9 @@ def _wall_shift_sum_typed(walls, wrho, i, xi, yi, rhoi, px, py, ipx, ipy, h, w_d
 
 @njit(cache=True, parallel=True, fastmath=FAST, error_model="numpy")
 def delta_plus_displacement(data, mass, vol, ptr, idx, period, walls, wrho, h, w_dx, R, n_exp,
-                            coeff, lam_zero, lam_free, cap, wall, out, mode):
-    """Write dr (2, N) into out; mode[i] = 0 full, 1 projected, 2 zeroed (surface or wall).
+                            coeff, lam_zero, lam_free, cap, out, mode):
+    """Write dr (2, N) into out; mode[i] = 0 full, 1 projected, 2 zeroed (lambda < lambda_zero:
+    a free-surface particle).
 
     One neighbour sweep per particle gives the shift sum together with grad C and the
     renormalisation matrix, hence lambda and the normal (the core's kernel-sum terms). Wall
@@ -112,7 +115,7 @@ def delta_plus_displacement(data, mass, vol, ptr, idx, period, walls, wrho, h, w
         mxy += mxyw
         myy += myyw
         lxx, lxy, lyy, lam = renormalisation_inverse(mxx, mxy, myy)
-        if lam < lam_zero or wall[i]:
+        if lam < lam_zero:
             out[0, i] = 0.0
             out[1, i] = 0.0
             mode[i] = 2
@@ -164,7 +167,7 @@ class DeltaPlus(Shifter):
         wrho = state.walls.rho if state.walls is not None else None
         delta_plus_displacement(state.data, state.mass, vol, nl.ptr, nl.idx, nl.period,
                                 nl.wall_terms, wrho, ctx.h, self.w_dx, self.R, self.n, coeff, self.lambda_zero,
-                                self.lambda_free, self.max_shift * ctx.dx, ctx.wall, dr, mode)
+                                self.lambda_free, self.max_shift * ctx.dx, dr, mode)
         return ShiftResult(
             displacement=dr, flagged=mode != 2, correct_fields=self.taylor_correction,
             extra={"zeroed_fraction": float(np.count_nonzero(mode == 2)) / n,
@@ -174,3 +177,23 @@ class DeltaPlus(Shifter):
 @hookimpl
 def shiftbench_register_shifters():
     return [DeltaPlus]
+
+
+def _displacement_check():
+    """One delta-plus shift of a jittered patch (open, no walls) against the Python source."""
+    from shiftbench.neighbors import NeighborList
+    from shiftbench.selfcheck import python_reference, sample_patch
+    pos, h = sample_patch()
+    n = pos.shape[1]
+    data = np.vstack([pos, np.zeros((2, n)), np.full(n, 1000.0)])
+    nl = NeighborList(2 * h, 0.0).rebuild(pos)
+    return python_reference(delta_plus_displacement,
+                            [data, np.full(n, 10.0), np.empty(n), nl.ptr, nl.idx, None, None, None,
+                             h, kernels.w(0.1, h), 0.2, 4, 1e-4, 0.4, 0.75, 0.0,
+                             np.empty((2, n)), np.empty(n, np.int8)], (16, 17))
+
+
+@hookimpl
+def shiftbench_compiled_checks():
+    from shiftbench.selfcheck import CompiledCheck
+    return [CompiledCheck("delta_plus displacement, open", _displacement_check)]

@@ -1,6 +1,10 @@
 """shiftbench: a benchmark of particle-shifting methods for weakly-compressible SPH."""
 import pluggy
 
+from shiftbench import compiled
+
+compiled.configure()  # before any cached numba function is defined (docs/compiled-code.md)
+
 __version__ = "0.1.0"
 
 #: decorator for plugin hook implementations: ``@shiftbench.hookimpl``

@@ -109,6 +109,8 @@ class Component:
             known = ", ".join(sorted(self.parameters)) or "none"
             raise ParameterError(
                 f"{self.name} has no parameter '{unknown[0]}' (known: {known})")
+        #: the parameters given explicitly (the others hold their defaults)
+        self.given: frozenset[str] = frozenset(overrides)
         self.params: dict[str, Any] = {}
         for key, spec in self.parameters.items():
             value = spec.convert(f"{self.name}.{key}", overrides.get(key, spec.default))
@@ -244,11 +246,8 @@ class ShiftContext:
     """
 
     def __init__(self, state: ParticleState, neighbors, *, h: float, dx: float,
-                 dt: float, t: float, step: int, c0: float, rho0: float, u_ref: float,
-                 wall: np.ndarray | None = None) -> None:
+                 dt: float, t: float, step: int, c0: float, rho0: float, u_ref: float) -> None:
         self.state, self.neighbors = state, neighbors
-        #: bool (N,) particles that must never move (solid walls); all False if the case has none
-        self.wall = np.zeros(state.n, np.bool_) if wall is None else wall
         self.h, self.dx, self.dt, self.t, self.step = h, dx, dt, t, step
         self.c0, self.rho0, self.u_ref = c0, rho0, u_ref
         self._surface: dict = {}

@@ -1,4 +1,4 @@
-"""Command line: ``shiftbench list | run | suite | report | check-plugin``.
+"""Command line: ``shiftbench list | run | suite | collect | report | check-plugin | cache``.
 
 Bad input is reported as one line on stderr with exit code 2, never a traceback.
 """
@@ -11,7 +11,7 @@ import sys
 import time
 from pathlib import Path
 
-from shiftbench import __version__, results, signals
+from shiftbench import __version__, compiled, results, signals
 from shiftbench.api import ParameterError
 from shiftbench.registry import KINDS, load
 from shiftbench.runner import (ALLOW_LARGE, RunSpec, build_components, execute, parse_variant,
@@ -116,6 +116,10 @@ def _parser() -> argparse.ArgumentParser:
 
     chk = add("check-plugin", help="run the conformance checks on a shifter or a case")
     chk.add_argument("name", help="shifter or case name")
+
+    cac = add("cache", help="where numba's compiled-code cache is, its size and last check")
+    cac.add_argument("action", nargs="?", choices=("show", "clear"), default="show",
+                     help="show (default) or clear: delete every compiled entry")
 
     rep = add("report", help="tables and figures from a results folder")
     rep.add_argument("results", help="folder with timeseries.parquet and summary.parquet")
@@ -308,11 +312,11 @@ def _execute(registry, specs, threads: int, out: Path, quiet: bool, skip_done: b
     _record_invocation(out, specs, threads, baseline)
     done_ids = results.completed_run_ids(out) if skip_done else set()
     from shiftbench.runner import prime_cache
-    prime_cache([s for s in specs if s.run_id(s.dx(registry)) not in done_ids],
-                registry.plugins_dirs)
     progress = not quiet and sys.stderr.isatty()
     done = 0
     try:
+        prime_cache([s for s in specs if s.run_id(s.dx(registry)) not in done_ids],
+                    registry.plugins_dirs)
         for k, spec in enumerate(specs):
             if spec.run_id(spec.dx(registry)) in done_ids:
                 if not quiet:
@@ -422,6 +426,8 @@ def _cmd_check_plugin(args, registry) -> int:
                     if u.name == args.name), "")
         raise UsageError(f"unknown shifter or case '{args.name}' (known: {known}){why}")
     entry = registry.entries[kind][args.name]
+    from shiftbench.runner import prime_cache
+    prime_cache([], registry.plugins_dirs)  # the compiled-code self-check, before any kernel runs here
     print(f"conformance of {kind[:-1]} '{args.name}' [{entry.origin}]:")
     verdicts = run_checks(entry.cls) if kind == "shifters" else run_case_checks(entry.cls)
     for label, verdict, detail in verdicts:
@@ -430,6 +436,29 @@ def _cmd_check_plugin(args, registry) -> int:
     skipped = sum(v[1] == "N/A" for v in verdicts)
     print(f"{len(verdicts) - failed - skipped} passed, {failed} failed, {skipped} not applicable")
     return 1 if failed else 0
+
+
+def _cmd_cache(args, registry) -> int:
+    from shiftbench import compiled
+    if args.action == "clear":
+        freed = compiled.clear()
+        print(f"cleared numba's cache {compiled.root()} ({freed / 2**20:.1f} MiB); the next run "
+              "compiles again")
+        return 0
+    info = compiled.info()
+    print(f"folder:   {info['folder']}{'' if info['exists'] else ' (empty: nothing compiled yet)'}")
+    print(f"size:     {info['bytes'] / 2**20:.1f} MiB in {info['entries']} compiled entries "
+          f"(numba {info['numba']})")
+    last = info["last_check"]
+    if not last:
+        print("check:    never (it runs after each compile step of run, suite, check-plugin)")
+    else:
+        verdict = "passed" if last.get("ok") else "FAILED: " + "; ".join(
+            f"{n}: {w}" for n, w in last.get("failed", []))
+        print(f"check:    {last.get('when', '?')}: {last.get('checks', '?')} compiled families "
+              f"{verdict} in {last.get('seconds', float('nan')):.2f} s, fingerprint "
+              f"{last.get('fingerprint', '?')}")
+    return 0
 
 
 def _cmd_report(args, registry) -> int:
@@ -463,11 +492,14 @@ def main(argv: list[str] | None = None) -> int:
                           file=sys.stderr)
         commands = {"list": _cmd_list, "run": _cmd_run, "suite": _cmd_suite,
                     "check-plugin": _cmd_check_plugin, "report": _cmd_report,
-                    "collect": _cmd_collect}
+                    "collect": _cmd_collect, "cache": _cmd_cache}
         return commands[args.command](args, registry)
     except (UsageError, ParameterError) as exc:
         print(f"shiftbench: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    except compiled.CacheError as exc:
+        print(f"shiftbench: error: {exc}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -18,3 +18,10 @@ def shiftbench_register_cases():
 @hookspec
 def shiftbench_register_solvers():
     """Return a list of :class:`shiftbench.Solver` subclasses."""
+
+
+@hookspec
+def shiftbench_compiled_checks():
+    """Return a list of :class:`shiftbench.selfcheck.CompiledCheck`: the plugin's compiled
+    families on a few particles against a reference that does not run the cached machine
+    code (e.g. ``selfcheck.python_reference``). Run after every cache priming."""

@@ -277,7 +277,7 @@ class ImplicitShifter(Shifter):
     def shift(self, state, ctx) -> ShiftResult:
         h, dx = ctx.h, ctx.dx
         surface = ctx.surface(self.surface_detector)
-        excluded = surface.free_surface | ctx.wall
+        excluded = surface.free_surface.copy()
         if self.free_surface == "band":
             excluded |= surface.lam <= LAMBDA_BAND
         near = depth = None

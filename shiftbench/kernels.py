@@ -10,8 +10,12 @@ scalars meant to be inlined into pair loops; r in m, h in m.
 import math
 import numpy as np
 
-from numba import njit, types
-from numba.extending import overload
+from shiftbench import compiled
+
+compiled.install()  # numba's cache sealed and locked before the first cached function
+
+from numba import njit, types  # noqa: E402
+from numba.extending import overload  # noqa: E402
 
 SUPPORT = 2.0  #: support radius in units of h
 

@@ -8,7 +8,8 @@ particle has moved more than skin/2 since the build.
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit, prange, types
+from numba.extending import overload
 
 from shiftbench import kernels
 from shiftbench.api import Diverged
@@ -127,89 +128,104 @@ def _row_shifts(g, ny, lo_cell, period):
     return sy, (-period[0] if lo_cell < 0 else period[0])
 
 
-def _compile_search(periodic):
-    """The two passes of the search (count, fill), compiled for open or periodic boxes:
-    ``periodic`` is a closure constant, so the open variant carries no wrapped rows (with
-    them the open search at 31k particles took 9.5 instead of 4.5 ms on 2 threads)."""
+def _wraps(period, axis):
+    """Whether a search's periodic box wraps ``axis`` (0 x, 1 y). For ``period`` None (an
+    open search) a constant False in compiled code, so that the wrapped parts of the loops
+    below compile away: the open and periodic searches are two signatures of one function,
+    which numba caches as two keyed entries (docs/compiled-code.md), not two closures."""
+    return period is not None and period[axis] > 0.0
 
-    @njit(cache=True, parallel=True)
-    def count(xs, ys, radius, xmin, ymin, nx, ny, cellx, celly, start, order, ptr, split,
-              period):
-        """ptr[i + 1] = number of neighbours of particle i. The loop runs over sorted
-        slots, so that consecutive iterations share their candidate cells; a row of cells
-        is one contiguous slice of xs, ys (two where it wraps)."""
-        n = xs.shape[0]
-        r2max = radius * radius
-        for si in prange(n):
+
+@overload(_wraps, inline="always")
+def _wraps_typed(period, axis):
+    if isinstance(period, types.NoneType):
+        return lambda period, axis: False
+    return lambda period, axis: period[axis] > 0.0
+
+
+def _row_parts(start, nx, ny, cx, g, split, period):
+    """(a0, b0, a1, b1, sy, sx) of cell row g of a stencil: the slot ranges of the row
+    (_stencil_row) and the image shifts of its y and of its wrapped part's x (_row_shifts);
+    the row as it is and no shifts for an open search (``period`` None). Compiled code only."""
+    raise NotImplementedError("_row_parts is used inside numba-compiled loops only")
+
+
+@overload(_row_parts, inline="always")
+def _row_parts_typed(start, nx, ny, cx, g, split, period):
+    if isinstance(period, types.NoneType):
+        def open_row(start, nx, ny, cx, g, split, period):
+            a0, b0, _, _ = _stencil_row(start, nx, cx, g, split, False)
+            return a0, b0, 0, 0, 0.0, 0.0
+        return open_row
+
+    def periodic_row(start, nx, ny, cx, g, split, period):
+        a0, b0, a1, b1 = _stencil_row(start, nx, cx, _wrap_row(g, ny), split, period[0] > 0.0)
+        sy, sx = _row_shifts(g, ny, cx - split, period)
+        return a0, b0, a1, b1, sy, sx
+    return periodic_row
+
+
+@njit(cache=True, parallel=True)
+def _count(xs, ys, radius, xmin, ymin, nx, ny, cellx, celly, start, order, ptr, split, period):
+    """ptr[i + 1] = number of neighbours of particle i. The loop runs over sorted slots, so
+    that consecutive iterations share their candidate cells; a row of cells is one
+    contiguous slice of xs, ys (two where it wraps). ``period`` None: an open box."""
+    n = xs.shape[0]
+    r2max = radius * radius
+    for si in prange(n):
+        xi = xs[si]
+        yi = ys[si]
+        cx = _cell_of(xi, xmin, cellx, nx)
+        cy = _cell_of(yi, ymin, celly, ny)
+        k = 0
+        g0, g1 = _stencil_rows(cy, ny, split, _wraps(period, 1))
+        for g in range(g0, g1):
+            a0, b0, a1, b1, sy, sx = _row_parts(start, nx, ny, cx, g, split, period)
+            yy = yi - sy
+            for s in range(a0, b0):
+                dx = xi - xs[s]
+                dy = yy - ys[s]
+                k += dx * dx + dy * dy < r2max
+            for s in range(a1, b1):  # the wrapped remainder of a periodic row (often empty)
+                dx = xi - sx - xs[s]
+                dy = yy - ys[s]
+                k += dx * dx + dy * dy < r2max
+        ptr[order[si] + 1] = k - 1  # minus the particle itself
+
+
+@njit(cache=True, parallel=True)
+def _fill(xs, ys, radius, xmin, ymin, nx, ny, cellx, celly, start, order, ptr, idx, split,
+          period, chunks, scratch_len):
+    """Write the neighbours of every particle into idx[ptr[i]:ptr[i + 1]]. Branch-free
+    compaction into a per-chunk scratch row (store always, advance on a hit), then a copy."""
+    n = xs.shape[0]
+    r2max = radius * radius
+    for c in prange(chunks):
+        buf = np.empty(scratch_len, np.int64)
+        for si in range(c * n // chunks, (c + 1) * n // chunks):
             xi = xs[si]
             yi = ys[si]
             cx = _cell_of(xi, xmin, cellx, nx)
             cy = _cell_of(yi, ymin, celly, ny)
-            k = 0
-            g0, g1 = _stencil_rows(cy, ny, split, periodic and period[1] > 0.0)
+            m = 0
+            g0, g1 = _stencil_rows(cy, ny, split, _wraps(period, 1))
             for g in range(g0, g1):
-                a0, b0, a1, b1 = _stencil_row(start, nx, cx, _wrap_row(g, ny) if periodic else g,
-                                              split, periodic and period[0] > 0.0)
-                yy = yi
-                if periodic:
-                    sy, sx = _row_shifts(g, ny, cx - split, period)
-                    yy -= sy
+                a0, b0, a1, b1, sy, sx = _row_parts(start, nx, ny, cx, g, split, period)
+                yy = yi - sy
                 for s in range(a0, b0):
                     dx = xi - xs[s]
                     dy = yy - ys[s]
-                    k += dx * dx + dy * dy < r2max
-                if periodic:  # the wrapped remainder of the row (often empty)
-                    for s in range(a1, b1):
-                        dx = xi - sx - xs[s]
-                        dy = yy - ys[s]
-                        k += dx * dx + dy * dy < r2max
-            ptr[order[si] + 1] = k - 1  # minus the particle itself
-
-    @njit(cache=True, parallel=True)
-    def fill(xs, ys, radius, xmin, ymin, nx, ny, cellx, celly, start, order, ptr, idx, split,
-             period, chunks, scratch_len):
-        """Write the neighbours of every particle into idx[ptr[i]:ptr[i + 1]]. Branch-free
-        compaction into a per-chunk scratch row (store always, advance on a hit), then a
-        copy."""
-        n = xs.shape[0]
-        r2max = radius * radius
-        for c in prange(chunks):
-            buf = np.empty(scratch_len, np.int64)
-            for si in range(c * n // chunks, (c + 1) * n // chunks):
-                xi = xs[si]
-                yi = ys[si]
-                cx = _cell_of(xi, xmin, cellx, nx)
-                cy = _cell_of(yi, ymin, celly, ny)
-                m = 0
-                g0, g1 = _stencil_rows(cy, ny, split, periodic and period[1] > 0.0)
-                for g in range(g0, g1):
-                    a0, b0, a1, b1 = _stencil_row(start, nx, cx, _wrap_row(g, ny) if periodic else g,
-                                                  split, periodic and period[0] > 0.0)
-                    yy = yi
-                    if periodic:
-                        sy, sx = _row_shifts(g, ny, cx - split, period)
-                        yy -= sy
-                    for s in range(a0, b0):
-                        dx = xi - xs[s]
-                        dy = yy - ys[s]
-                        buf[m] = s
-                        m += (dx * dx + dy * dy < r2max) & (s != si)
-                    if periodic:
-                        for s in range(a1, b1):
-                            dx = xi - sx - xs[s]
-                            dy = yy - ys[s]
-                            buf[m] = s
-                            m += dx * dx + dy * dy < r2max  # other cells: never si
-                i = order[si]
-                base = ptr[i]
-                for q in range(m):
-                    idx[base + q] = order[buf[q]]
-
-    return count, fill
-
-
-_count_open, _fill_open = _compile_search(False)
-_count_periodic, _fill_periodic = _compile_search(True)
+                    buf[m] = s
+                    m += (dx * dx + dy * dy < r2max) & (s != si)
+                for s in range(a1, b1):
+                    dx = xi - sx - xs[s]
+                    dy = yy - ys[s]
+                    buf[m] = s
+                    m += dx * dx + dy * dy < r2max  # other cells: never si
+            i = order[si]
+            base = ptr[i]
+            for q in range(m):
+                idx[base + q] = order[buf[q]]
 
 
 @njit(cache=True)
@@ -227,11 +243,9 @@ def build_csr(x, y, radius, box, split=CELL_SPLIT):
     periodic = box[2] > 0.0 or box[3] > 0.0
     ptr = np.zeros(n + 1, np.int64)
     if periodic:
-        _count_periodic(xs, ys, radius, xmin, ymin, nx, ny, cellx, celly, start, order, ptr,
-                        split, period)
+        _count(xs, ys, radius, xmin, ymin, nx, ny, cellx, celly, start, order, ptr, split, period)
     else:
-        _count_open(xs, ys, radius, xmin, ymin, nx, ny, cellx, celly, start, order, ptr,
-                    split, period)
+        _count(xs, ys, radius, xmin, ymin, nx, ny, cellx, celly, start, order, ptr, split, None)
     for i in range(n):
         ptr[i + 1] += ptr[i]
     idx = np.empty(ptr[n], np.int64)
@@ -247,11 +261,11 @@ def build_csr(x, y, radius, box, split=CELL_SPLIT):
                 a += b0 - a0 + b1 - a1
             most = max(most, a)
     if periodic:
-        _fill_periodic(xs, ys, radius, xmin, ymin, nx, ny, cellx, celly, start, order, ptr,
-                       idx, split, period, 64, most + 1)
+        _fill(xs, ys, radius, xmin, ymin, nx, ny, cellx, celly, start, order, ptr, idx, split,
+              period, 64, most + 1)
     else:
-        _fill_open(xs, ys, radius, xmin, ymin, nx, ny, cellx, celly, start, order, ptr, idx,
-                   split, period, 64, most + 1)
+        _fill(xs, ys, radius, xmin, ymin, nx, ny, cellx, celly, start, order, ptr, idx, split,
+              None, 64, most + 1)
     return ptr, idx
 
 

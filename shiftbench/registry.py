@@ -112,6 +112,8 @@ def load(plugins_dirs=(), block=(), autoload: bool | None = None) -> Registry:
     ``autoload=False`` (or SHIFTBENCH_DISABLE_PLUGIN_AUTOLOAD=1) loads only shiftbench's own
     entry points, no third-party distribution.
     """
+    from shiftbench import compiled
+    compiled.install()  # before a plugin defines a cached numba function
     if autoload is None:
         autoload = not _autoload_disabled()
     block = tuple(block)

@@ -25,7 +25,7 @@ import numpy as np
 from numba import njit, prange
 
 import shiftbench
-from shiftbench import signals
+from shiftbench import compiled, signals
 from shiftbench.api import Diverged, Metric, ParameterError, ShiftContext, Shifter
 from shiftbench.neighbors import count_within
 from shiftbench.sph.field_correction import taylor_correct
@@ -426,32 +426,101 @@ def warm_up(case, solver, shifter, steps: int = 3) -> float:
     return time.perf_counter() - t0
 
 
-def prime_cache(specs: list[RunSpec], plugins_dirs=()) -> None:
+def prime_cache(specs: list[RunSpec], plugins_dirs=(), note=None) -> None:
     """Compile the numba code of these runs in a child process, so that this process loads
-    it from numba's cache. Freshly compiled and cached code differ at round-off (fast-math
-    reassociation), so without this the first invocation after a cache wipe would give other
-    numbers than every later one. A child that fails costs nothing: this process then
-    compiles for itself."""
+    it from numba's cache, and check the compiled code there (shiftbench.selfcheck).
+
+    Freshly compiled and cached code differ at round-off (fast-math reassociation), so
+    without this the first invocation after a cache wipe would give other numbers than
+    every later one. The child holds the cache's write lock throughout and dies with this
+    process. If it crashes (a signal) or a check fails, the cache is cleared and the child
+    runs once more; a second failure raises compiled.CacheError. A child that fails in
+    another way costs nothing: this process then compiles for itself and reports the
+    plugin's error in its run. ``note(text)`` receives the one-line messages (stderr)."""
+    if note is None:
+        def note(text):
+            print(f"shiftbench: {text}", file=sys.stderr, flush=True)
     configs = list({json.dumps([s.case, s.case_params, s.solver, s.solver_params, s.shifter,
                                 s.shifter_params], sort_keys=True, default=str): 0
                     for s in specs})
+    folder = compiled.root()
+    for attempt in (1, 2):
+        outcome = _run_prime_child(configs, plugins_dirs, note)
+        if outcome is None:
+            return
+        if attempt == 1:
+            note(f"the compiled code in numba's cache {folder} {outcome}; cleared the cache, "
+                 "compiling again")
+            compiled.clear()
+    raise compiled.CacheError(
+        f"the compiled code {outcome}, also after clearing numba's cache {folder} "
+        "(remove that folder by hand, or report the numbers to the developers)")
+
+
+def _run_prime_child(configs, plugins_dirs, note) -> str | None:
+    """Run the priming child; None if it passed or failed harmlessly, else why it failed."""
     code = ("import sys, json\nfrom shiftbench.runner import _prime_child\n"
-            "_prime_child(json.loads(sys.argv[1]), json.loads(sys.argv[2]))")
-    subprocess.run([sys.executable, "-c", code, json.dumps(configs),
-                    json.dumps([str(d) for d in plugins_dirs])],
-                   capture_output=True, timeout=3600, check=False)
-
-
-def _prime_child(configs: list[str], plugins_dirs: list[str]) -> None:
-    from shiftbench.registry import load
-    registry = load(plugins_dirs)
-    for text in configs:
-        case, case_params, solver, solver_params, shifter, shifter_params = json.loads(text)
+            "_prime_child(int(sys.argv[1]), json.loads(sys.argv[2]), json.loads(sys.argv[3]))")
+    proc = subprocess.Popen([sys.executable, "-c", code, str(os.getpid()), json.dumps(configs),
+                             json.dumps([str(d) for d in plugins_dirs])],
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    stage, result = "start-up", None
+    try:
+        for line in proc.stdout:
+            kind, _, text = line.rstrip("\n").partition(" ")
+            if kind == "stage":
+                stage = text
+            elif kind == "note":
+                note(text)
+            elif kind == "result":
+                result = json.loads(text)
+                break  # done: a thread a plugin left running must not keep us waiting
         try:
-            warm_up(*build_components(registry, RunSpec(case, shifter, solver, case_params,
-                                                        solver_params, shifter_params)))
-        except Exception:  # the parent reports any real problem when it runs
-            pass
+            proc.wait(timeout=30 if result is not None else None)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    except BaseException:  # Ctrl-C: no compile outlives this process's wish
+        proc.kill()
+        proc.wait()
+        raise
+    if result is not None:
+        if result["rejected"]:
+            note(f"{len(result['rejected'])} damaged or stale entries of numba's cache "
+                 f"{compiled.root()} were ignored and compiled again")
+        if result["ok"]:
+            return None
+        name, why = result["failed"][0]
+        more = f" (and {len(result['failed']) - 1} more)" if len(result["failed"]) > 1 else ""
+        return f"failed its self-check: {name}: {why}{more}"
+    if proc.returncode < 0:
+        return f"crashed the process (signal {-proc.returncode}) during {stage}"
+    return None
+
+
+def _say(kind: str, text: str) -> None:
+    print(kind, text, flush=True)
+
+
+def _prime_child(parent: int, configs: list[str], plugins_dirs: list[str]) -> None:
+    from shiftbench import selfcheck
+    from shiftbench.registry import load
+    compiled.die_with_parent(parent)
+    registry = load(plugins_dirs)
+    with compiled.writer(note=lambda text: _say("note", text)):
+        for text in configs:
+            case, case_params, solver, solver_params, shifter, shifter_params = json.loads(text)
+            _say("stage", f"the warm-up of {case} with {shifter}")
+            try:
+                warm_up(*build_components(registry, RunSpec(case, shifter, solver, case_params,
+                                                            solver_params, shifter_params)))
+            except Exception:  # the parent reports any real problem when it runs
+                pass
+        _say("stage", "the self-check")
+        result = selfcheck.run(registry)
+        result["rejected"] = compiled.rejected()
+        compiled.record_check(result)
+    _say("result", json.dumps(result))
 
 
 def execute(registry, spec: RunSpec, threads: int, progress: bool = False,

@@ -36,7 +36,14 @@ def neighbors_of(pos, h, skin=0.0):
 
 
 def make_context(state, h, dx, dt, u_ref=1.0, c0=15.0, skin=0.0, wall=None):
-    """A ShiftContext on state with a fresh neighbour list (droplet constants by default)."""
+    """A ShiftContext on state with a fresh neighbour list (droplet constants by default).
+    ``wall`` (bool N): particles pinned as a frame around a test patch; the shifters leave
+    them where they are because they are marked free-surface particles."""
     from shiftbench.api import ShiftContext
-    return ShiftContext(state, neighbors_of(state.pos, h, skin), h=h, dx=dx, dt=dt, t=0.0,
-                        step=0, c0=c0, rho0=1000.0, u_ref=u_ref, wall=wall)
+    ctx = ShiftContext(state, neighbors_of(state.pos, h, skin), h=h, dx=dx, dt=dt, t=0.0,
+                       step=0, c0=c0, rho0=1000.0, u_ref=u_ref)
+    if wall is not None:
+        for method in ("marrone", "lambda"):
+            surface = ctx.surface(method)
+            surface.free_surface = surface.free_surface | wall
+    return ctx

@@ -33,6 +33,7 @@ class Demo(Shifter):
 
 def test_component_parameters():
     assert Demo().R == 0.2 and Demo(R="0.5").params == {"R": 0.5}
+    assert Demo().given == frozenset() and Demo(R=0.2).given == {"R"}  # explicit, even if default
     with pytest.raises(ParameterError, match="demo has no parameter 'S' \\(known: R\\)"):
         Demo(S=1)
     with pytest.raises(ParameterError, match="demo.R"):

@@ -48,6 +48,9 @@ def test_list_shows_builtins_with_origin():
     (["run", "oscillating_droplet", "--shifter", "no_shifting", "--param", "cfl"],
      "component.parameter=value"),
     (["run", "oscillating_droplet"], "--shifter"),
+    # a case with a physical viscosity sets alpha itself: the solver's alpha is not ignored
+    (["run", "taylor_green", "--shifter", "no_shifting", "--param", "solver.alpha=0.1"],
+     "wcsph.alpha has no effect on taylor_green: the case sets the kinematic viscosity nu"),
     (["frobnicate"], "invalid choice"),
 ])
 def test_bad_input_is_one_line_exit_2(args, message):

@@ -83,8 +83,8 @@ def test_increment_scale_clamps_per_particle():
 
 
 def static_problem(sigma, n_side=26, seed=11):
-    """Jittered lattice; a 3-layer outer band (> 2h) is fixed like a wall so the inside is
-    a true interior. Returns (state, wall mask, interior rows)."""
+    """Jittered lattice; a 3-layer outer band (> 2h) is pinned so the inside is a true
+    interior. Returns (state, pinned mask)."""
     pos = square_patch(n_side, DX, jitter=sigma, seed=seed)
     state = lattice_state(pos, dx=DX)
     ij = np.round(square_patch(n_side, DX) / DX + (n_side - 1) / 2).astype(int)
@@ -106,7 +106,9 @@ def linf_inside(state, wall):
 def test_static_convergence_from_jitter(cls, limit):
     """sigma = 0.1 dx, no cap: L_inf(h |grad C|) < 0.01 inside within `limit` outer iterations."""
     state, wall = static_problem(0.1)
-    shifter = cls(cap=0.0, max_outer=limit)
+    # the pinned frame counts as free surface (conftest.make_context): the literal treatment
+    # asks for grad C = 0 right up to it, as this static problem needs
+    shifter = cls(cap=0.0, max_outer=limit, free_surface="literal")
     shifter.setup(OscillatingDroplet(dx=DX), None)
     before = linf_inside(state, wall)
     res = shifter.shift(state, make_context(state, H, DX, DT, skin=0.5 * DX, wall=wall))
@@ -125,7 +127,7 @@ def test_lniips_flags_only_the_disordered_patch_and_matches_dense_solve():
     state = lattice_state(np.ascontiguousarray(pos), dx=DX)
     ij = np.round(square_patch(30, DX) / DX + 14.5).astype(int)
     wall = ((ij < 3) | (ij >= 27)).any(axis=0)
-    shifter = LNIIPS(cap=0.0, max_outer=1, cg_rtol=1e-12)
+    shifter = LNIIPS(cap=0.0, max_outer=1, cg_rtol=1e-12, free_surface="literal")
     shifter.setup(OscillatingDroplet(dx=DX), None)
     ctx = make_context(state, H, DX, DT, skin=0.5 * DX, wall=wall)
     res = shifter.shift(state, ctx)

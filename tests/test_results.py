@@ -70,23 +70,3 @@ def test_killed_between_the_two_tables_reads_as_old_or_new(tmp_path):
     assert _run(tmp_path, 0.06).returncode == 0
     raw = pd.read_parquet(tmp_path / results.TIMESERIES)
     assert set(raw.attempt) == set(pd.read_parquet(tmp_path / results.SUMMARY).attempt)
-
-
-def test_fresh_and_cached_code_give_the_same_numbers(tmp_path):
-    """The first run after a numba cache wipe (fresh compilation) and a later one (code
-    loaded from the cache) agree bit for bit, for the solver, explicit and implicit shifting."""
-    import os
-    import subprocess
-    import sys
-    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
-    tables = []
-    for k in range(2):
-        out = tmp_path / f"r{k}"
-        done = subprocess.run(
-            [sys.executable, "-m", "shiftbench.cli", "run", "oscillating_droplet", "--dx", "0.1",
-             "--t-end", "0.3", "--shifter", "no_shifting", "--shifter", "delta_plus",
-             "--shifter", "lniips", "--threads", "1", "--output", str(out), "--quiet"],
-            capture_output=True, text=True, timeout=600, env=env)
-        assert done.returncode == 0, done.stderr
-        tables.append(pd.read_parquet(out / results.TIMESERIES).drop(columns=["attempt"]))
-    pd.testing.assert_frame_equal(tables[0], tables[1], check_exact=True)

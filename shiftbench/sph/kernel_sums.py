@@ -57,7 +57,9 @@ def wall_sums(walls, xi, yi, px, py, ipx, ipy, h, i):
     myy); ``walls`` is NeighborList.wall_terms, (x_w, y_w, V_w, wall_ptr, wall_idx). Compiled
     code only: for walls None (a case without walls) it is six zeros and compiles away, so
     the fluid-only loops are the same machine code as before walls existed."""
-    raise NotImplementedError("wall_sums is used inside numba-compiled loops only")
+    if walls is None:  # the pure-Python run of a fluid-only loop (shiftbench.selfcheck)
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    raise NotImplementedError("wall_sums with walls is used inside numba-compiled loops only")
 
 
 @overload(wall_sums, inline="always")

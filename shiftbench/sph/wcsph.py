@@ -178,7 +178,9 @@ def _wall_rates(walls, fields, i, xi, yi, ui, vi, rhoi, pi, px, py, ipx, ipy, h,
     """The wall neighbours' share of fluid particle i's velocity divergence and pressure and
     viscous forces, (div, ax, ay) before the division by rho_i (compiled code only; zeros and
     no code for walls None)."""
-    raise NotImplementedError("_wall_rates is used inside numba-compiled loops only")
+    if walls is None:  # the pure-Python run of a fluid-only loop (shiftbench.selfcheck)
+        return 0.0, 0.0, 0.0
+    raise NotImplementedError("_wall_rates with walls is used inside numba-compiled loops only")
 
 
 @overload(_wall_rates, inline="always")
@@ -393,6 +395,12 @@ class WCSPH(Solver):
 
     def check(self, case) -> None:
         self._clips(case)
+        if case.nu and "alpha" in self.given:
+            raise ParameterError(
+                f"wcsph.alpha has no effect on {case.name}: the case sets the kinematic viscosity "
+                f"nu = {case.nu:g} m^2/s, which gives alpha = 8 nu / (h c0) = "
+                f"{8.0 * case.nu / (case.h * case.c0):.4g}; change the case's own viscosity "
+                "parameter instead (shiftbench list cases -v)")
         if self.viscosity == "morris" and not case.nu:
             raise ParameterError(f"wcsph.viscosity=morris needs a case with a kinematic viscosity "
                                  f"nu; {case.name} has none (use delta_sph or monaghan)")
@@ -588,3 +596,29 @@ class WCSPH(Solver):
 @hookimpl
 def shiftbench_register_solvers():
     return [WCSPH]
+
+
+def _rates_check():
+    """One right-hand side of a jittered, moving patch: the density-gradient and rate passes
+    against their Python source."""
+    from shiftbench.neighbors import NeighborList
+    from shiftbench.selfcheck import python_reference, sample_patch
+    pos, h = sample_patch()
+    n = pos.shape[1]
+    rng = np.random.default_rng(5)
+    data = np.vstack([pos, 0.1 * rng.standard_normal((2, n)), 1000.0 + rng.standard_normal(n)])
+    nl = NeighborList(2 * h, 0.0).rebuild(pos)
+    p, vol, grho = np.empty(n), np.empty(n), np.empty((2, n))
+    _pressure_and_volume(data, np.full(n, 10.0), 20.0, 1000.0, True, -np.inf, p, vol)
+    got, expected = python_reference(_density_gradient, [data, vol, nl.ptr, nl.idx, None, h, grho],
+                                     (6,))
+    rates = python_reference(_rates, [data, vol, nl.ptr, nl.idx, None, None, None, False, h, 20.0,
+                                      1000.0, 0.02, 0.1, True, 0.0, p, expected[0],
+                                      np.empty((5, n))], (17,))
+    return got + rates[0], expected + rates[1]
+
+
+@hookimpl
+def shiftbench_compiled_checks():
+    from shiftbench.selfcheck import CompiledCheck
+    return [CompiledCheck("wcsph right-hand side, open", _rates_check)]

@@ -1,0 +1,268 @@
+"""numba's on-disk cache, made safe to share (docs/compiled-code.md).
+
+numba keeps compiled machine code in a cache folder and loads it back by an index key; it
+neither locks the folder nor checks what it loads, so a killed or concurrent writer, two data
+files swapped, or a truncated file could crash the process or run another variant's code.
+This module
+
+* puts the cache in one folder shiftbench owns (``NUMBA_CACHE_DIR`` if set, else
+  ``$XDG_CACHE_HOME/shiftbench/numba``), so that it can be shown, locked and cleared;
+* makes every write one writer at a time (an inter-process ``filelock`` in that folder),
+  data file before index, so that a killed compile never leaves an entry that loads;
+* seals every entry with a SHA-256 over its index key, the digest of shiftbench's own
+  sources and its bytes, and treats an entry whose seal does not match as absent (numba
+  then compiles again and overwrites it);
+* runs the compiled-code self-check (``selfcheck.py``) in the process that primes the cache.
+
+``shiftbench/__init__`` sets the folder; :func:`install` runs before the first cached
+function is defined.
+"""
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+import pickle
+import shutil
+import sys
+import time
+from pathlib import Path
+
+#: the seal's format tag, first bytes of every data file shiftbench writes
+_MAGIC = b"shiftbench-sealed-entry-1\n"
+#: the lock file in the cache folder (kept by `clear`)
+LOCK_NAME = ".write.lock"
+#: the result of the last self-check
+CHECK_NAME = "last-check.json"
+#: seconds a writer waits for another process's lock before compiling without caching
+WRITE_WAIT = 900.0
+
+_state = {"root": None, "digest": None, "lock": None, "rejected": [], "installed": False}
+
+
+class CacheError(Exception):
+    """The compiled code fails its check even with a freshly cleared cache."""
+
+
+def default_root() -> Path:
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "shiftbench" / "numba"
+
+
+def root() -> Path:
+    """The folder numba's cache lives in for this process."""
+    if _state["root"] is None:
+        _state["root"] = Path(os.environ.get("NUMBA_CACHE_DIR") or default_root()).resolve()
+    return _state["root"]
+
+
+def configure() -> None:
+    """Point numba's cache at :func:`root`, through the environment (children inherit it)
+    and so without importing numba: importing shiftbench stays cheap."""
+    os.environ["NUMBA_CACHE_DIR"] = str(root())
+    if "numba" in sys.modules:  # numba read its environment already
+        install()
+
+
+def install() -> None:
+    """The sealed, locked entry format, and numba's cache folder in its config. Called before
+    the first cached function is defined (shiftbench.kernels) and before plugins load
+    (registry.load); idempotent."""
+    if _state["installed"]:
+        return
+    from numba.core import caching, config
+    config.CACHE_DIR = str(root())
+    cls = caching.IndexDataCacheFile
+    needed = ("_load_index", "_save_index", "_data_name", "_data_path", "_dump",
+              "_open_for_write")
+    if not all(hasattr(cls, a) for a in needed):  # a numba whose cache internals moved
+        print("shiftbench: warning: this numba's cache layout is unknown; compiled code is "
+              "cached unsealed (only the self-check guards it)", file=sys.stderr)
+    else:
+        cls.save, cls.load = _save, _load
+    _state["installed"] = True
+
+
+def source_digest() -> bytes:
+    """SHA-256 of shiftbench's and the built-in plugins' Python sources. numba invalidates an
+    entry only when its own file changes; a kernel inlined from another module (kernels.py
+    into every pair loop) would otherwise keep running its old code after an edit."""
+    if _state["digest"] is None:
+        import importlib.util
+        h = hashlib.sha256()
+        here = Path(__file__).resolve().parent
+        folders = [here]
+        spec = importlib.util.find_spec("shiftbench_plugins")
+        if spec is not None and spec.submodule_search_locations:
+            folders += [Path(p) for p in spec.submodule_search_locations]
+        for folder in folders:
+            for path in sorted(folder.rglob("*.py")):
+                h.update(str(path.relative_to(folder)).encode())
+                h.update(path.read_bytes())
+        _state["digest"] = h.digest()
+    return _state["digest"]
+
+
+def _seal(key, payload: bytes) -> bytes:
+    tag = hashlib.sha256(repr(key).encode() + source_digest() + payload).digest()
+    return _MAGIC + tag + payload
+
+
+def _unseal(key, blob: bytes):
+    """The payload of a sealed entry, or None if it is not this key's, or damaged."""
+    head = len(_MAGIC)
+    if not blob.startswith(_MAGIC) or len(blob) < head + 32:
+        return None
+    tag, payload = blob[head:head + 32], blob[head + 32:]
+    if hashlib.sha256(repr(key).encode() + source_digest() + payload).digest() != tag:
+        return None
+    return payload
+
+
+def _lock():
+    if _state["lock"] is None:
+        from filelock import FileLock
+        root().mkdir(parents=True, exist_ok=True)
+        # one object per process: filelock counts re-entries on it, and a second object on
+        # the same file would deadlock this process against itself
+        _state["lock"] = FileLock(str(root() / LOCK_NAME))
+    return _state["lock"]
+
+
+@contextlib.contextmanager
+def writer(wait: float | None = None, note=None):
+    """Hold the cache's write lock (re-entrant in one process). ``note(text)`` is told once
+    if another process holds it for more than 2 s. Raises filelock.Timeout after ``wait``."""
+    from filelock import Timeout
+    lock = _lock()
+    try:
+        lock.acquire(timeout=2.0 if note else (-1 if wait is None else wait))
+    except Timeout:
+        if not note:
+            raise
+        note(f"waiting for another shiftbench process that is compiling into {root()}")
+        lock.acquire(timeout=-1 if wait is None else wait)
+    try:
+        yield
+    finally:
+        lock.release()
+
+
+def _index_damaged(self):
+    try:
+        return self._load_index()
+    except Exception:  # a truncated or garbled index: as if there were none
+        return {}
+
+
+def _save(self, key, data):
+    """IndexDataCacheFile.save: under the write lock; the data file (sealed) before the index
+    that points at it, both replaced atomically (numba's _open_for_write)."""
+    from filelock import Timeout
+    try:
+        with writer(wait=WRITE_WAIT):
+            overloads = _index_damaged(self)
+            name = overloads.get(key)
+            if name is None:
+                used = set(overloads.values())
+                number = 1
+                while self._data_name(number) in used:
+                    number += 1
+                name = self._data_name(number)
+            with self._open_for_write(self._data_path(name)) as fh:
+                fh.write(_seal(key, self._dump(data)))
+            if overloads.get(key) != name:
+                overloads[key] = name
+                self._save_index(overloads)
+    except Timeout:  # another process holds the cache too long: run this code uncached
+        pass
+
+
+def _load(self, key):
+    """IndexDataCacheFile.load: the entry only if its seal matches this key and these
+    sources; anything else is a miss, which numba compiles and saves again."""
+    name = _index_damaged(self).get(key)
+    if name is None:
+        return None
+    try:
+        with open(self._data_path(name), "rb") as fh:
+            blob = fh.read()
+    except OSError:
+        return None
+    payload = _unseal(key, blob)
+    if payload is None:
+        _state["rejected"].append(name)
+        return None
+    try:
+        return pickle.loads(payload)
+    except Exception:
+        _state["rejected"].append(name)
+        return None
+
+
+def rejected() -> list[str]:
+    """Data files this process found damaged or foreign and compiled again."""
+    return list(_state["rejected"])
+
+
+def clear() -> int:
+    """Delete every cached entry (under the write lock); returns the bytes freed."""
+    folder = root()
+    if not folder.exists():
+        return 0
+    with writer(wait=WRITE_WAIT):
+        freed = 0
+        for item in folder.iterdir():
+            if item.name == LOCK_NAME:
+                continue
+            freed += _size(item)
+            if item.is_dir() and not item.is_symlink():
+                shutil.rmtree(item, ignore_errors=True)
+            else:
+                item.unlink(missing_ok=True)
+    return freed
+
+
+def _size(path: Path) -> int:
+    if path.is_file():
+        return path.stat().st_size
+    return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
+
+
+def info() -> dict:
+    """Where the cache is, how big, and the last self-check (for `shiftbench cache`)."""
+    import numba
+    folder = root()
+    files = [p for p in folder.rglob("*.nbc")] if folder.exists() else []
+    try:
+        last = json.loads((folder / CHECK_NAME).read_text())
+    except (OSError, ValueError):
+        last = None
+    return {"folder": str(folder), "exists": folder.exists(),
+            "bytes": _size(folder) if folder.exists() else 0, "entries": len(files),
+            "numba": numba.__version__, "last_check": last}
+
+
+def record_check(result: dict) -> None:
+    """Keep the self-check's outcome beside the cache (written atomically)."""
+    folder = root()
+    folder.mkdir(parents=True, exist_ok=True)
+    tmp = folder / f".{CHECK_NAME}.{os.getpid()}"
+    tmp.write_text(json.dumps({**result, "when": time.strftime("%Y-%m-%dT%H:%M:%S%z")},
+                              indent=1))
+    os.replace(tmp, folder / CHECK_NAME)
+
+
+def die_with_parent(parent: int) -> None:
+    """In a child process: be killed when ``parent`` exits (Linux parent-death signal), so
+    that no compile outlives the command that asked for it; exit now if it has already."""
+    try:
+        import ctypes
+        import signal
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # not Linux: the parent kills it on the way out
+        pass
+    if os.getppid() != parent:
+        os._exit(1)

@@ -1,0 +1,185 @@
+"""The compiled-code self-check: every compiled family on a few particles, against a
+reference that does not run the cached machine code (docs/compiled-code.md).
+
+References: a brute-force pair search in numpy for the neighbour lists (exact), and for the
+pair loops the same function's Python source (``dispatcher.py_func``, numba's ``prange``
+is ``range`` there), which agrees with the compiled code to round-off. Plugins add their
+own families through the ``shiftbench_compiled_checks`` hook, as the built-ins do.
+"""
+from __future__ import annotations
+
+import hashlib
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+#: agreement asked of compiled code and its Python source (fast-math reassociation differs
+#: from the Python order at a few ulps; a wrong variant or damaged code is off by O(1))
+RTOL = 1e-9
+
+
+@dataclass(frozen=True)
+class CompiledCheck:
+    """One compiled family: ``run()`` returns (got, expected), two sequences of arrays."""
+
+    name: str
+    run: Callable[[], tuple]
+
+
+def python_reference(dispatcher, args, outputs):
+    """(got, expected): the arrays at positions ``outputs`` of ``args`` after the compiled
+    ``dispatcher`` and after its Python source ran on copies of ``args``."""
+    def call(fn):
+        copies = [a.copy() if isinstance(a, np.ndarray) else a for a in args]
+        fn(*copies)
+        return [copies[k] for k in outputs]
+    return call(dispatcher), call(dispatcher.py_func)
+
+
+def sample_patch(n_side: int = 7, dx: float = 0.1, jitter: float = 0.2, seed: int = 0):
+    """A jittered square lattice of n_side^2 particles (2, N) [m], and h = 1.3 dx."""
+    rng = np.random.default_rng(seed)
+    g = (np.arange(n_side) + 0.5) * dx
+    x, y = np.meshgrid(g, g)
+    pos = np.vstack([x.ravel(), y.ravel()])
+    pos += jitter * dx * (rng.random(pos.shape) - 0.5)
+    return pos, 1.3 * dx
+
+
+def _brute_pairs(x, y, radius, box):
+    dx = x[:, None] - x[None, :]
+    dy = y[:, None] - y[None, :]
+    if box[2] > 0:
+        dx -= box[2] * np.rint(dx / box[2])
+    if box[3] > 0:
+        dy -= box[3] * np.rint(dy / box[3])
+    close = dx * dx + dy * dy < radius * radius
+    np.fill_diagonal(close, False)
+    return close
+
+
+def _lists_as_matrix(n, ptr, idx, cols=None):
+    out = np.zeros((n, n if cols is None else cols), bool)
+    for i in range(n):
+        out[i, idx[ptr[i]:ptr[i + 1]]] = True
+    return out
+
+
+def _search(box):
+    from shiftbench.neighbors import build_csr
+    rng = np.random.default_rng(3)
+    x, y = rng.random(80), rng.random(80)
+    ptr, idx = build_csr(x, y, 0.3, np.asarray(box, float))
+    return [_lists_as_matrix(80, ptr, idx)], [_brute_pairs(x, y, 0.3, box)]
+
+
+def _walled_search():
+    from shiftbench.api import WallParticles
+    from shiftbench.neighbors import NeighborList
+    pos, h = sample_patch()
+    wall = np.vstack([np.linspace(0.0, 0.7, 15), np.full(15, -0.05)])
+    walls = WallParticles(wall, np.zeros(15), ("floor",), np.full(15, 0.01))
+    nl = NeighborList(2 * h, 0.0).rebuild(pos, walls)
+    every = np.hstack([pos, wall])
+    close = _brute_pairs(every[0], every[1], 2 * h, np.zeros(4))
+    nf = pos.shape[1]
+    got = [_lists_as_matrix(nf, nl.ptr, nl.idx), _lists_as_matrix(nf, nl.wall_ptr, nl.wall_idx, 15),
+           _lists_as_matrix(15, nl.fluid_ptr, nl.fluid_idx, nf)]
+    return got, [close[:nf, :nf], close[:nf, nf:], close[nf:, :nf]]
+
+
+def _kernel_sums(periodic: bool):
+    from shiftbench.neighbors import NeighborList
+    from shiftbench.sph.kernel_sums import concentration_sums
+    pos, h = sample_patch()
+    nl = NeighborList(2 * h, 0.0, box=(0.0, 0.0, 0.7, 0.7) if periodic else None).rebuild(pos)
+    n = pos.shape[1]
+    vol = np.full(n, 0.01)
+    return python_reference(concentration_sums, [pos[0], pos[1], vol, nl.ptr, nl.idx, nl.period,
+                                                 None, h, np.empty(n), np.empty((2, n)),
+                                                 np.empty((3, n)), np.empty(n)], (8, 9, 10, 11))
+
+
+def _implicit_system():
+    """The implicit shifters' block assembly and CG on a jittered patch: the blocks against
+    their Python source, the CG solution against a dense solve of the same system."""
+    from shiftbench.implicit import _fill_blocks, assemble, cg
+    from shiftbench.neighbors import NeighborList
+    pos, h = sample_patch()
+    nl = NeighborList(2 * h, 0.0).rebuild(pos)
+    rows = np.arange(0, pos.shape[1], 2)
+    indptr, indices, data = assemble(pos, nl, h, rows)
+    slot = np.full(pos.shape[1], -1, np.int64)
+    slot[rows] = np.arange(rows.shape[0])
+    got, expected = python_reference(_fill_blocks, [pos[0], pos[1], nl.ptr, nl.idx, nl.period, h,
+                                                    rows, slot, indptr, indices, data], (10,))
+    m = rows.shape[0]
+    dense = np.zeros((2 * m, 2 * m))
+    for a in range(m):
+        for b in range(indptr[a], indptr[a + 1]):
+            xx, xy, yy = data[b]
+            c = indices[b]
+            dense[2 * a:2 * a + 2, 2 * c:2 * c + 2] = ((xx, xy), (xy, yy))
+    rhs = np.random.default_rng(7).standard_normal((m, 2))
+    x, _, _ = cg(indptr, indices, data, rhs, 1e-13, 1000)
+    return got + [x], expected + [np.linalg.solve(dense, rhs.ravel()).reshape(m, 2)]
+
+
+def core_checks() -> list[CompiledCheck]:
+    """The core's compiled families: neighbour search (open, periodic, periodic in x only,
+    with walls), the kernel sums (open, periodic) and the implicit shifters' system."""
+    return [
+        CompiledCheck("neighbour search, open", lambda: _search((0, 0, 0, 0))),
+        CompiledCheck("neighbour search, periodic", lambda: _search((0, 0, 1, 1))),
+        CompiledCheck("neighbour search, periodic in x", lambda: _search((0, 0, 1, 0))),
+        CompiledCheck("neighbour search, walls", _walled_search),
+        CompiledCheck("kernel sums, open", lambda: _kernel_sums(False)),
+        CompiledCheck("kernel sums, periodic", lambda: _kernel_sums(True)),
+        CompiledCheck("implicit system: blocks and CG", _implicit_system),
+    ]
+
+
+def _agree(got, expected) -> str:
+    """'' if the arrays agree, else what differs."""
+    if len(got) != len(expected):
+        return f"{len(got)} outputs, expected {len(expected)}"
+    for k, (a, b) in enumerate(zip(got, expected)):
+        a, b = np.asarray(a), np.asarray(b)
+        if a.shape != b.shape:
+            return f"output {k}: shape {a.shape}, expected {b.shape}"
+        if a.dtype == bool or np.issubdtype(a.dtype, np.integer):
+            wrong = int(np.count_nonzero(a != b))
+            if wrong:
+                return f"output {k}: {wrong} of {a.size} entries differ"
+        else:
+            scale = max(float(np.max(np.abs(b))) if b.size else 0.0, 1e-300)
+            err = float(np.max(np.abs(a - b))) / scale if a.size else 0.0
+            if not (err <= RTOL):
+                return f"output {k}: relative deviation {err:.3g} (allowed {RTOL:g})"
+    return ""
+
+
+def run(registry=None) -> dict:
+    """Every check (the core's, then each plugin's); returns {"ok", "failed": [(name, why)],
+    "checks": n, "fingerprint", "seconds"}. A check that raises fails with its message."""
+    checks = core_checks()
+    if registry is not None:
+        for found in registry.pm.hook.shiftbench_compiled_checks():
+            checks.extend(found or [])
+    t0 = time.perf_counter()
+    failed, digest = [], hashlib.sha256()
+    for check in checks:
+        try:
+            got, expected = check.run()
+            why = _agree(got, expected)
+            for a in got:  # 9 significant digits: the same across round-off
+                a = np.asarray(a, dtype=np.float64)
+                digest.update(np.array2string(a.ravel(), precision=9, threshold=10 ** 9).encode())
+        except Exception as exc:
+            why = f"{type(exc).__name__}: {exc}".splitlines()[0][:300]
+        if why:
+            failed.append((check.name, why))
+    return {"ok": not failed, "failed": failed, "checks": len(checks),
+            "fingerprint": digest.hexdigest()[:16], "seconds": time.perf_counter() - t0}

@@ -1,0 +1,255 @@
+"""numba's cache as shared state (docs/compiled-code.md): every hazard ends with the numbers
+of a fresh-cache run, bit for bit, or a one-line error; never a signal, never other numbers.
+
+Each test works on a cache folder of its own (NUMBA_CACHE_DIR), so the cold compiles here
+are real; they use the smallest runs that exercise the path (no_shifting, droplet dx 0.1).
+"""
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+#: the solver, explicit and implicit shifting, as small as a run gets
+RUN = ["-m", "shiftbench", "run", "oscillating_droplet", "--dx", "0.1", "--t-end", "0.3",
+       "--shifter", "no_shifting", "--shifter", "delta_plus", "--shifter", "lniips",
+       "--threads", "1", "--quiet"]
+
+SEARCH = textwrap.dedent("""
+    import json, sys
+    import numpy as np
+    from shiftbench import compiled
+    from shiftbench.neighbors import build_csr
+    rng = np.random.default_rng(11)
+    x, y = rng.random(400), rng.random(400)
+    counts = [int(build_csr(x, y, 0.1, np.array(box, float))[0][-1])
+              for box in ((0, 0, 0, 0), (0, 0, 1, 1))]
+    print(json.dumps({"counts": counts, "rejected": compiled.rejected()}))
+""")
+
+
+def brute_counts():
+    rng = np.random.default_rng(11)
+    x, y = rng.random(400), rng.random(400)
+    out = []
+    for period in (0.0, 1.0):
+        dx, dy = x[:, None] - x[None, :], y[:, None] - y[None, :]
+        if period:
+            dx -= np.rint(dx)
+            dy -= np.rint(dy)
+        out.append(int(np.count_nonzero(dx * dx + dy * dy < 0.01)) - 400)
+    return out
+
+
+def env_for(cache: Path) -> dict:
+    return {**os.environ, "NUMBA_CACHE_DIR": str(cache)}
+
+
+def python(args, cache, **kw):
+    return subprocess.run([sys.executable, *args], env=env_for(cache), capture_output=True,
+                          text=True, **kw)
+
+
+def search(cache):
+    import json
+    out = python(["-c", SEARCH], cache)
+    assert out.returncode == 0, out.stderr[-2000:]
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def numbers(folder: Path) -> pd.DataFrame:
+    """The time series without what names the run."""
+    t = pd.read_parquet(folder / "timeseries.parquet")
+    return t.drop(columns=["run_id", "attempt"]).reset_index(drop=True)
+
+
+@pytest.fixture(scope="module")
+def fresh_run(tmp_path_factory):
+    """The reference: the run on an empty cache, nothing else touching it (its priming child
+    compiles; the run itself loads from the cache)."""
+    base = tmp_path_factory.mktemp("fresh")
+    out = python([*RUN, "--output", str(base / "out")], base / "cache")
+    assert out.returncode == 0, out.stderr[-2000:]
+    frame = numbers(base / "out")
+    frame.attrs["cache"] = str(base / "cache")
+    return frame
+
+
+def search_entries(cache: Path, name: str):
+    return sorted(cache.rglob(f"neighbors.{name}-*.nbc"))
+
+
+def test_damaged_entries_are_compiled_again(tmp_path, fresh_run):
+    """Swapped data files of one function's two entries, then truncated files: the right
+    pair counts every time; then `shiftbench cache` shows the folder and clears it."""
+    cache = tmp_path / "cache"
+    shutil.copytree(fresh_run.attrs["cache"], cache)  # warm: only what is damaged compiles
+    first = search(cache)
+    assert first == {"counts": brute_counts(), "rejected": []}
+    files = search_entries(cache, "_count")
+    assert len(files) == 2  # one function, two keyed entries: open and periodic
+    a, b = files[0].read_bytes(), files[1].read_bytes()
+    files[0].write_bytes(b)
+    files[1].write_bytes(a)
+    # numba links a callee's code into its caller's entry: the swap bites when the caller
+    # (build_csr) compiles again and loads its callees from the cache
+    for caller in search_entries(cache, "build_csr"):
+        caller.unlink()
+    second = search(cache)
+    assert second["counts"] == brute_counts()
+    assert second["rejected"], "the swapped entries were loaded as if they were right"
+    assert search(cache) == {"counts": brute_counts(), "rejected": []}  # and saved again
+
+    for path in sorted(cache.rglob("neighbors.*.nb[ci]")):
+        blob = path.read_bytes()
+        path.write_bytes(blob[: len(blob) // 2])
+    assert search(cache)["counts"] == brute_counts()
+
+    shown = python(["-m", "shiftbench", "cache"], cache)
+    assert shown.returncode == 0
+    assert str(cache.resolve()) in shown.stdout and "compiled entries" in shown.stdout
+    cleared = python(["-m", "shiftbench", "cache", "clear"], cache)
+    assert cleared.returncode == 0 and "cleared" in cleared.stdout
+    assert not list(cache.rglob("*.nbc"))
+
+
+def test_an_edit_elsewhere_invalidates_the_entry(tmp_path):
+    """numba keys an entry on its own file only; the seal adds every source file, so a
+    kernel inlined from another module cannot keep running its old code."""
+    from shiftbench import compiled
+    key = ("sig", ("magic",), ("a", "b"))
+    blob = compiled._seal(key, b"payload")
+    assert compiled._unseal(key, blob) == b"payload"
+    assert compiled._unseal(("other",) + key[1:], blob) is None
+    compiled._state["digest"], saved = b"another source tree", compiled._state["digest"]
+    try:
+        assert compiled._unseal(key, blob) is None
+    finally:
+        compiled._state["digest"] = saved
+
+
+def wait_for(predicate, seconds=300.0):
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def children(pid: int) -> list[int]:
+    try:
+        text = Path(f"/proc/{pid}/task/{pid}/children").read_text()
+    except OSError:
+        return []
+    return [int(c) for c in text.split()]
+
+
+def alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def test_a_later_run_loads_the_same_numbers(tmp_path, fresh_run):
+    """A run with the cache warm (code loaded, nothing compiled) agrees bit for bit."""
+    cache = tmp_path / "cache"
+    shutil.copytree(fresh_run.attrs["cache"], cache)
+    out = python([*RUN, "--output", str(tmp_path / "later")], cache)
+    assert out.returncode == 0, out.stderr[-2000:]
+    pd.testing.assert_frame_equal(numbers(tmp_path / "later"), fresh_run, check_exact=True)
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="needs Linux /proc")
+def test_a_killed_compile_then_two_first_runs_at_once(tmp_path, fresh_run):
+    """A compile killed half-way (SIGKILL to its whole process group) leaves nothing that
+    loads; two runs started at once on what it left both give the serial numbers."""
+    cache = tmp_path / "cache"
+    proc = subprocess.Popen([sys.executable, *RUN, "--output", str(tmp_path / "killed")],
+                            env=env_for(cache), start_new_session=True,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    # half-way: some entries written, the compile still going
+    assert wait_for(lambda: len(list(cache.rglob("*.nbc"))) >= 8 or proc.poll() is not None)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert not (tmp_path / "killed" / "timeseries.parquet").exists()
+    procs = [subprocess.Popen([sys.executable, *RUN, "--output", str(tmp_path / f"run{k}")],
+                              env=env_for(cache), stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for k in (0, 1)]
+    outs = [p.communicate() for p in procs]
+    for p, (_, err) in zip(procs, outs):
+        assert p.returncode == 0, err[-2000:]
+    for k in (0, 1):
+        pd.testing.assert_frame_equal(numbers(tmp_path / f"run{k}"), fresh_run, check_exact=True)
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="needs Linux /proc")
+def test_ctrl_c_during_priming_stops_the_compile(tmp_path):
+    cache = tmp_path / "cache"
+    proc = subprocess.Popen([sys.executable, *RUN, "--output", str(tmp_path / "stopped")],
+                            env=env_for(cache), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    assert wait_for(lambda: children(proc.pid) or proc.poll() is not None)
+    primer = children(proc.pid)
+    assert primer, "the run ended before it primed the cache"
+    time.sleep(1.0)  # the child is compiling now
+    proc.send_signal(signal.SIGINT)  # to the parent alone: the harder case
+    proc.communicate(timeout=120)
+    assert proc.returncode == 130
+    assert wait_for(lambda: not alive(primer[0]), 10), "the priming child outlived its parent"
+    assert not (tmp_path / "stopped" / "timeseries.parquet").exists()
+    # what it left loads as a fresh compile would: test_a_killed_compile_then_two_first_...
+
+
+CRASHING_CHECK = """
+import os, signal
+from pathlib import Path
+from shiftbench import hookimpl
+from shiftbench.selfcheck import CompiledCheck
+
+def crash():
+    if Path(os.environ["MARKER"]).exists():  # a damaged entry that kills the process
+        os.kill(os.getpid(), signal.SIGSEGV)
+    return [], []
+
+@hookimpl
+def shiftbench_compiled_checks():
+    return [CompiledCheck("crashing family", crash)]
+"""
+
+
+@pytest.mark.parametrize("marker_in_cache", [True, False])
+def test_a_crashing_check_clears_the_cache_once(tmp_path, fresh_run, marker_in_cache):
+    """A crash in the check clears the cache and compiles again (a marker inside the cache
+    folder goes with it); a second crash is a one-line error naming the folder."""
+    cache = tmp_path / "cache"
+    shutil.copytree(fresh_run.attrs["cache"], cache)  # warm: only the retry compiles
+    plugins = tmp_path / "plugins"
+    plugins.mkdir()
+    (plugins / "crashing.py").write_text(CRASHING_CHECK)
+    marker = (cache if marker_in_cache else tmp_path) / "crash-marker"
+    marker.write_text("")
+    out = subprocess.run([sys.executable, "-m", "shiftbench", "check-plugin", "no_shifting",
+                          "--plugins-dir", str(plugins)],
+                         env={**env_for(cache), "MARKER": str(marker)}, capture_output=True,
+                         text=True)
+    lines = [ln for ln in out.stderr.splitlines() if ln.strip()]
+    if marker_in_cache:
+        assert out.returncode == 0, out.stderr[-2000:]
+        assert any("crashed the process (signal 11) during the self-check; cleared the cache"
+                   in ln for ln in lines), out.stderr
+        assert "passed" in out.stdout
+    else:
+        assert out.returncode == 1
+        assert "Traceback" not in out.stderr
+        assert lines[-1].startswith("shiftbench: error: the compiled code crashed the process")
+        assert str(cache.resolve()) in lines[-1]
