@@ -6,12 +6,13 @@ on the flagged set only, and the error is re-evaluated only there. Rebuilding th
 flagged set after every outer iteration is an option (``rebuild``, off: the paper
 flags once per call).
 
-Default free-surface treatment: ``reference`` (docs/equations.md §6.5), chosen by the study in
-cases/oscillating_droplet/README.md as the variant closest to the paper's claims; the
-paper-literal reading is ``free_surface=literal``.
+The free surface as the paper writes it (``free_surface=literal``): surface particles are not
+shifted, their neighbours are ordinary unknowns. Our treatments (``reference``, ``band``,
+``project``; docs/equations.md §6.5, studied in cases/oscillating_droplet/README.md) are
+labelled variants, e.g. ``lniips[free_surface=reference]``.
 """
 from shiftbench import Parameter, hookimpl
-from shiftbench.implicit import FREE_SURFACE_MODES, ImplicitShifter
+from shiftbench.implicit import ImplicitShifter
 
 
 class LNIIPS(ImplicitShifter):
@@ -21,10 +22,6 @@ class LNIIPS(ImplicitShifter):
     description = "localized NIIPS (Algorithm 1): solve only on flagged particles and neighbours"
     localized = True
     parameters = {**ImplicitShifter.parameters,
-                  "free_surface": Parameter("reference", "-",
-                                            "free-surface treatment (docs/equations.md §6.5; study in "
-                                            "cases/oscillating_droplet/README.md)",
-                                            choices=FREE_SURFACE_MODES),
                   "rebuild": Parameter(False, "-", "re-flag after every outer iteration")}
 
 

@@ -1,6 +1,4 @@
 """``python -m shiftbench``: the command line."""
-import sys
+from shiftbench.cli import entry
 
-from shiftbench.cli import main
-
-sys.exit(main())
+entry()

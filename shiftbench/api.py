@@ -60,19 +60,30 @@ class Parameter:
         """Return ``value`` (a string from the command line or a Python value) as this type."""
         kind = self.type
         try:
+            # a bool is no number and a number no bool (TOML true is not 1.0, 0.5 is not True)
             if kind is bool:
                 if isinstance(value, str):
                     value = _BOOL_WORDS[value.strip().lower()]
+                elif not isinstance(value, (bool, np.bool_)):
+                    raise TypeError
                 value = bool(value)
             elif kind is int:
+                if isinstance(value, (bool, np.bool_)):
+                    raise TypeError
+                if isinstance(value, str):
+                    value = float(value.strip()) if "." in value or "e" in value.lower() else int(value)
                 if isinstance(value, float) and not value.is_integer():
                     raise ValueError
                 value = int(value)
             elif kind is float:
+                if isinstance(value, (bool, np.bool_)):
+                    raise TypeError
                 value = float(value)
                 if not math.isfinite(value):
                     raise ValueError
             else:
+                if not isinstance(value, str):
+                    raise TypeError
                 value = str(value)
         except (ValueError, KeyError, TypeError):
             raise ParameterError(
@@ -504,6 +515,11 @@ class Solver(Component):
 
     def time_step(self) -> float:
         raise NotImplementedError
+
+    def planned_time_step(self, case: Case) -> float:
+        """The time step [s] a run of ``case`` will take, known before anything is built (for
+        the size check); default h / c0 (CFL 1)."""
+        return case.h / case.c0
 
     def step(self, state: ParticleState, dt: float) -> None:
         raise NotImplementedError

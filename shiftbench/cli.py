@@ -14,8 +14,8 @@ from pathlib import Path
 from shiftbench import __version__, compiled, results, signals
 from shiftbench.api import ParameterError
 from shiftbench.registry import KINDS, load
-from shiftbench.runner import (ALLOW_LARGE, RunSpec, build_components, execute, parse_variant,
-                               versions)
+from shiftbench.runner import (ALLOW_LARGE, RunSpec, build_components, canonical, execute,
+                               parse_variant, unique, versions)
 
 EXIT_USAGE = 2
 
@@ -178,6 +178,10 @@ def _specs(args, registry) -> list[RunSpec]:
         raise UsageError(f"--t-end must be > 0, got {args.t_end:g}")
     if args.repeat < 1:
         raise UsageError(f"--repeat must be >= 1, got {args.repeat}")
+    from shiftbench.suite import MAX_RUNS
+    if args.repeat * len(dict.fromkeys(args.shifter)) > MAX_RUNS:
+        raise UsageError(f"--repeat {args.repeat} x {len(dict.fromkeys(args.shifter))} shifter(s) "
+                         f"is more than {MAX_RUNS} runs; write a suite and run it with --allow-many")
     if args.sample_dt is not None and not args.sample_dt > 0:
         raise UsageError(f"--sample-dt must be > 0, got {args.sample_dt:g}")
     sample_dt = args.sample_dt or registry.get("cases", args.case).sample_dt
@@ -194,9 +198,8 @@ def _specs(args, registry) -> list[RunSpec]:
         for name, extra in variants:
             spec = RunSpec(args.case, name, args.solver, case_params, params.get("solver", {}),
                            {**params.get(name, {}), **extra}, rep, sample_dt)
-            build_components(registry, spec)  # validates every parameter before any run
-            specs.append(spec)
-    return specs
+            specs.append(canonical(registry, spec))  # every parameter checked before any run
+    return unique(specs, registry)
 
 
 def _threads(requested: int | None) -> int:
@@ -242,6 +245,10 @@ def _execute_cells(registry, specs, args, settings, out: Path, baseline, timeout
     jobs = args.jobs if args.jobs is not None else int(settings.get("jobs", 1))
     if jobs < 1:
         raise UsageError(f"--jobs must be >= 1, got {jobs}")
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    if backend == "local" and jobs > (cores or 1):
+        raise UsageError(f"--jobs {jobs} exceeds the {cores} core(s) this process may use: "
+                         "workers would share cores and every CPU time would be inflated")
     if backend == "slurm":
         executors.require_slurm(args.dry_run)
     cores = _threads(None)
@@ -265,13 +272,16 @@ def _execute_cells(registry, specs, args, settings, out: Path, baseline, timeout
                                           out.resolve() / "slurm"))
             return 0
     _writable(out)
+    for shard in sorted((out / results.SHARDS).glob("*/")):  # damaged shards: before any work
+        results.check_tables(shard)
     signals.install()
     _record_invocation(out, [s for c in pending for s in c], threads, baseline,
                        executor=backend, jobs=jobs)
     (out / results.SHARDS).mkdir(parents=True, exist_ok=True)
     try:
         if backend == "local":
-            prime_cache([s for c in pending for s in c], registry.plugins_dirs)  # once, for all
+            prime_cache([s for c in pending for s in c], registry.plugins_dirs,  # once, for all
+                        timeout=timeout)
             executors.run_local_workers(registry, tasks, out, jobs, args.quiet)
         else:
             submitted = executors.submit(registry, tasks, out, config, threads)
@@ -299,6 +309,22 @@ def _cmd_collect(args, registry) -> int:
     return 0
 
 
+#: the longest time limit a run may be given [s] (a year; the interval timer overflows far above)
+MAX_TIMEOUT = 3.2e7
+
+
+def _check_timeout(timeout) -> None:
+    if timeout is not None and not (0 < timeout <= MAX_TIMEOUT):
+        raise UsageError(f"--timeout must be a number of seconds > 0 and at most {MAX_TIMEOUT:g} "
+                         f"(a year), got {timeout:g}")
+
+
+def _output(text: str) -> Path:
+    if not text.strip():
+        raise UsageError("--output must name a folder, got an empty string")
+    return Path(text)
+
+
 def _execute(registry, specs, threads: int, out: Path, quiet: bool, skip_done: bool = False,
              baseline: str | None = None, timeout: float | None = None) -> int:
     """Run specs into the tables in out; returns the number of runs done (skipped ones excluded).
@@ -306,17 +332,20 @@ def _execute(registry, specs, threads: int, out: Path, quiet: bool, skip_done: b
     Ctrl-C ends the invocation with exit code 130: the runs completed so far are kept, the
     interrupted one leaves nothing."""
     from shiftbench.report import run_line
-    if timeout is not None and not (timeout > 0 and math.isfinite(timeout)):
-        raise UsageError(f"--timeout must be a number of seconds > 0, got {timeout:g}")
+    _check_timeout(timeout)
     signals.install()
     _record_invocation(out, specs, threads, baseline)
     done_ids = results.completed_run_ids(out) if skip_done else set()
+    if done_ids:  # a cell is kept whole or rerun whole: every ratio is taken inside one
+        from shiftbench.executors import cells
+        whole = [[s.run_id(s.dx(registry)) for s in cell] for cell in cells(specs)]
+        done_ids = {i for ids in whole if all(i in done_ids for i in ids) for i in ids}
     from shiftbench.runner import prime_cache
     progress = not quiet and sys.stderr.isatty()
     done = 0
     try:
         prime_cache([s for s in specs if s.run_id(s.dx(registry)) not in done_ids],
-                    registry.plugins_dirs)
+                    registry.plugins_dirs, timeout=timeout)
         for k, spec in enumerate(specs):
             if spec.run_id(spec.dx(registry)) in done_ids:
                 if not quiet:
@@ -348,16 +377,32 @@ def _execute(registry, specs, threads: int, out: Path, quiet: bool, skip_done: b
 
 
 
+def _incomplete(registry, specs, out: Path) -> int:
+    """Exit code of a run or suite: 0 if every requested run completed, else 1 with one line
+    naming those that did not (a failed, diverged, timed-out or missing run)."""
+    sm = results.read_summary(out)
+    status = {} if sm is None else dict(zip(sm["run_id"], sm["status"].astype(str)))
+    wanted = [s.run_id(s.dx(registry)) for s in specs]
+    bad = [(r, status.get(r, "missing")) for r in wanted if status.get(r) != "completed"]
+    if not bad:
+        return 0
+    shown = ", ".join(f"{r} ({st})" for r, st in bad[:5]) + (" ..." if len(bad) > 5 else "")
+    print(f"shiftbench: {len(bad)} of {len(wanted)} run(s) did not complete: {shown}",
+          file=sys.stderr)
+    return 1
+
+
 def _cmd_run(args, registry) -> int:
     specs = _specs(args, registry)
     threads = _threads(args.threads)
-    out = Path(args.output)
+    _check_timeout(args.timeout)
+    out = _output(args.output)
     _writable(out)
     _execute(registry, specs, threads, out, args.quiet, baseline=args.baseline,
              timeout=args.timeout)
     if not args.quiet:
         print(f"tables written to {out}/ ({results.TIMESERIES}, {results.SUMMARY}, {results.META})")
-    return 0
+    return _incomplete(registry, specs, out)
 
 
 def _cmd_suite(args, registry) -> int:
@@ -372,25 +417,30 @@ def _cmd_suite(args, registry) -> int:
         _variants(shifters, registry)
     if args.suite == suites.ALL and args.config is None:
         name = suites.ALL
-        specs, settings = suites.plan_all(registry, args.profile, shifters, args.repeat)
+        specs, settings = suites.plan_all(registry, args.profile, shifters, args.repeat,
+                                              args.allow_many)
     else:
         definition = suites.load(args.suite, registry)
         name = definition["name"]
-        specs, settings = suites.plan(definition, registry, args.profile, shifters, args.repeat)
+        specs, settings = suites.plan(definition, registry, args.profile, shifters, args.repeat,
+                                      args.allow_many)
     suites.check_size(specs, args.allow_many)
     threads = _threads(args.threads if args.threads is not None else
                        min(int(settings.get("threads", 1)), _threads(None)))
     baseline = args.baseline or settings.get("baseline")
-    out = Path(args.output or f"shiftbench-results/{name}-{settings['profile'] or 'default'}")
+    out = (_output(args.output) if args.output is not None
+           else Path(f"shiftbench-results/{name}-{settings['profile'] or 'default'}"))
     timeout = args.timeout if args.timeout is not None else settings.get("timeout")
     timeout = None if timeout is None else float(timeout)
+    _check_timeout(timeout)
     if args.status:
         from shiftbench import executors
         if not out.exists():
             raise UsageError(f"no results folder '{out}' (run the suite first)")
-        counts = executors.status(registry, out)
+        counts = executors.status(registry, out, specs)
         print(f"suite {name}: cells {counts['done']} done, {counts['failed']} failed, "
-              f"{counts['waiting']} waiting or running (of the submitted); tables in {out}/")
+              f"{counts['waiting']} not done (waiting, running or not submitted); "
+              f"tables in {out}/")
         return 0
     backend = args.executor or settings.get("executor", "local")
     if args.dry_run and backend != "slurm":
@@ -411,10 +461,12 @@ def _cmd_suite(args, registry) -> int:
     if not args.no_report:
         from shiftbench import report
         where = report.build(out, out / "report", registry,
-                             " ".join(["shiftbench", *sys.argv[1:]]), baseline)
+                             " ".join(["shiftbench", *sys.argv[1:]]), baseline, note=_warn)
         if not args.quiet:
             print(f"report written to {where}/")
-    return 0
+    if backend == "slurm" and not args.status:  # detached jobs may still be running
+        return 0
+    return _incomplete(registry, specs, out)
 
 
 def _cmd_check_plugin(args, registry) -> int:
@@ -429,7 +481,8 @@ def _cmd_check_plugin(args, registry) -> int:
     from shiftbench.runner import prime_cache
     prime_cache([], registry.plugins_dirs)  # the compiled-code self-check, before any kernel runs here
     print(f"conformance of {kind[:-1]} '{args.name}' [{entry.origin}]:")
-    verdicts = run_checks(entry.cls) if kind == "shifters" else run_case_checks(entry.cls)
+    with signals.no_process_exit():
+        verdicts = run_checks(entry.cls) if kind == "shifters" else run_case_checks(entry.cls)
     for label, verdict, detail in verdicts:
         print(f"  {verdict:<5} {label:<26} {detail}")
     failed = sum(v[1] in ("FAIL", "ERROR") for v in verdicts)
@@ -461,16 +514,20 @@ def _cmd_cache(args, registry) -> int:
     return 0
 
 
+def _warn(text: str) -> None:
+    print(f"shiftbench: warning: {text}", file=sys.stderr)
+
+
 def _cmd_report(args, registry) -> int:
     from shiftbench import report
     src = Path(args.results)
     if not (src / results.SUMMARY).exists():  # no time series: every run failed before a sample
         raise UsageError(f"'{src}' holds no shiftbench tables (no {results.SUMMARY})")
     results.check_tables(src)
-    out = Path(args.output) if args.output else src / "report"
+    out = _output(args.output) if args.output is not None else src / "report"
     _writable(out)
     where = report.build(src, out, registry, " ".join(["shiftbench", *sys.argv[1:]]),
-                         args.baseline)
+                         args.baseline, note=_warn)
     print(f"report written to {where}/")
     return 0
 
@@ -484,6 +541,9 @@ def main(argv: list[str] | None = None) -> int:
         args = _parser().parse_args(argv)
         if args.allow_large:  # an environment variable, so that worker processes see it too
             os.environ[ALLOW_LARGE] = "1"
+        from shiftbench.runner import INVOCATION_ENV
+        import uuid
+        os.environ[INVOCATION_ENV] = uuid.uuid4().hex[:12]  # this command's runs, and its workers'
         registry = load(args.plugins_dir, args.block)
         if args.command != "list":  # `list` shows them itself
             for u in registry.unavailable:
@@ -500,7 +560,25 @@ def main(argv: list[str] | None = None) -> int:
     except compiled.CacheError as exc:
         print(f"shiftbench: error: {exc}", file=sys.stderr)
         return 1
+    except OSError as exc:
+        import errno
+        if exc.errno in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG) or any(
+                text in str(exc) for text in ("No space left", "File too large", "Disk quota")):
+            print(f"shiftbench: error: the disk is full ({exc.strerror or str(exc).splitlines()[0]}"
+                  f"{': ' + exc.filename if exc.filename else ''}); the tables keep the runs "
+                  "written before", file=sys.stderr)
+            return 1
+        raise
+
+
+def entry() -> None:
+    """The console script: main(), then exit at once. A thread a plugin left running must not
+    keep a finished command alive (the interpreter would wait for it at shutdown)."""
+    code = main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

@@ -177,6 +177,8 @@ def _save(self, key, data):
                 self._save_index(overloads)
     except Timeout:  # another process holds the cache too long: run this code uncached
         pass
+    except OSError:  # a full or read-only disk: the code runs, uncached (as numba does)
+        pass
 
 
 def _load(self, key):

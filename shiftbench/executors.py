@@ -30,7 +30,8 @@ from pathlib import Path
 
 from shiftbench import results
 from shiftbench.api import ParameterError
-from shiftbench.runner import RunSpec, estimated_steps, execute, prime_cache
+from shiftbench.runner import (INVOCATION_ENV, RunSpec, estimated_steps, execute, invocation_id,
+                               prime_cache)
 
 #: jobs.json in the output folder: the submitted SLURM jobs, for --status after a detach
 JOBS = "jobs.json"
@@ -65,6 +66,7 @@ def task(registry, cell: list[RunSpec], out: Path, threads: int, timeout: float 
             "run_ids": [s.run_id(s.dx(registry)) for s in cell],
             "shard": str(Path(out).resolve() / results.SHARDS / cell[0].cell()),
             "threads": threads, "timeout": timeout, "cores_in_use": cores_in_use,
+            "invocation": invocation_id(),
             "plugins_dirs": [str(d) for d in registry.plugins_dirs]}
 
 
@@ -72,10 +74,12 @@ def run_cell(task: dict, prime: bool = False) -> dict:
     """Run one cell into its shard (in a worker process or a SLURM task); returns
     {run_id: status}. ``prime``: compile into numba's cache in a child process first."""
     from shiftbench.registry import load
+    if task.get("invocation"):  # the coordinator's: its rows and ours belong together
+        os.environ[INVOCATION_ENV] = task["invocation"]
     registry = load(task["plugins_dirs"])
     specs = [RunSpec(**s) for s in task["specs"]]
     if prime:
-        prime_cache(specs, registry.plugins_dirs)
+        prime_cache(specs, registry.plugins_dirs, timeout=task["timeout"])
     shard = Path(task["shard"])
     shard.mkdir(parents=True, exist_ok=True)
     statuses = {}
@@ -91,19 +95,22 @@ def run_cell(task: dict, prime: bool = False) -> dict:
 
 
 def record_failed(registry, out: Path, task: dict, reason: str) -> int:
-    """Failed summary rows (no time series) for the cell's runs that have no completed row
-    in the main tables; returns how many."""
-    done = results.completed_run_ids(out)
+    """Failed summary rows (no time series) for the cell's runs that this invocation has not
+    written to the main tables; returns how many."""
+    sm = results.read_summary(out)
+    written = results.completed_run_ids(out) | (set() if sm is None or "invocation" not in
+                                                 sm.columns else set(
+        sm.loc[sm["invocation"] == invocation_id(), "run_id"]))
     n = 0
     for spec_d, run_id in zip(task["specs"], task["run_ids"]):
-        if run_id in done:
+        if run_id in written:
             continue
         spec = RunSpec(**spec_d)
         results.append_run(out, [], {
             "run_id": run_id, "case": spec.case, "shifter": spec.shifter, "label": spec.shifter,
             "solver": spec.solver, "dx": spec.dx(registry), "repeat": spec.repeat,
             "status": "failed", "reason": reason[:500], "n_particles": 0, "n_steps": 0,
-            "cell": task["cell"]})
+            "cell": task["cell"], "invocation": invocation_id(), "finished_at": time.time()})
         n += 1
     return n
 
@@ -166,14 +173,24 @@ def run_local_workers(registry, tasks: list[dict], out: Path, jobs: int,
                 del running[proc]
                 log.close()
                 results.collect(out)
-                failed = record_failed(registry, out, t, _exit_reason(code)) if code else 0
-                failed += _failed_in_main(out, t)
+                # a worker that ended (even with code 0: a plugin's os._exit) before writing
+                # a run leaves that run as a failed row, never a gap
+                record_failed(registry, out, t, _exit_reason(code))
+                failed = _failed_in_main(out, t)
                 ok += not failed
                 progress.update(len(running), finished=1, failed=int(bool(failed)))
-    except KeyboardInterrupt:
+    except BaseException:  # Ctrl-C or an error here: no worker outlives the coordinator
         for proc in running:
             proc.terminate()
-        results.collect(out)
+        for proc in running:
+            try:
+                proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+        try:
+            results.collect(out)
+        except results.DamagedTable:
+            pass
         raise
     finally:
         progress.close()
@@ -183,6 +200,9 @@ def run_local_workers(registry, tasks: list[dict], out: Path, jobs: int,
 def _exit_reason(code: int) -> str:
     if code < 0:
         return f"worker killed by signal {-code} (cell to be run again)"
+    if code == 0:
+        return ("the worker process ended before it wrote this run (a plugin ending the "
+                "process?); its log: shards/<cell>.log")
     return f"worker exited with code {code} (its log: shards/<cell>.log)"
 
 
@@ -206,12 +226,39 @@ def load_parallel_config(path: str | None) -> dict:
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         raise ParameterError(f"--parallel-config {path}: {exc}") from None
     slurm = data.get("slurm", {})
+    if not isinstance(slurm, dict):
+        raise ParameterError(f"--parallel-config {path}: [slurm] must be a table, got "
+                             f"{type(slurm).__name__}")
     unknown = sorted(set(slurm) - SLURM_KEYS)
     if unknown or set(data) - {"slurm"}:
         raise ParameterError(f"--parallel-config {path}: unknown key(s) "
                              f"{', '.join(unknown or sorted(set(data) - {'slurm'}))} "
                              f"(known: [slurm] {', '.join(sorted(SLURM_KEYS))})")
+    for key, value in slurm.items():
+        _check_slurm_value(path, key, value)
     return slurm
+
+
+#: [slurm] keys that are whole numbers >= 1 (minutes, cores, array tasks at once)
+SLURM_COUNTS = ("time", "cpus_per_task", "array_parallelism")
+
+
+def _check_slurm_value(path, key, value) -> None:
+    """One [slurm] value: counts are integers >= 1, setup a list of lines, every other value
+    one line of text (a newline would add lines to the job script)."""
+    where = f"--parallel-config {path}: [slurm] {key}"
+    if key in SLURM_COUNTS:
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ParameterError(f"{where} must be a whole number >= 1, got {value!r}")
+    elif key == "setup":
+        if not (isinstance(value, list) and all(isinstance(v, str) for v in value)):
+            raise ParameterError(f"{where} must be a list of shell lines, got {value!r}")
+    elif key == "additional_parameters":
+        if not isinstance(value, dict) or any("\n" in f"{k}{v}" or "\r" in f"{k}{v}"
+                                               for k, v in value.items()):
+            raise ParameterError(f"{where} must be a table of one-line values")
+    elif not isinstance(value, str) or "\n" in value or "\r" in value:
+        raise ParameterError(f"{where} must be one line of text, got {value!r}")
 
 
 def estimated_minutes(registry, task: dict) -> int:
@@ -314,20 +361,17 @@ def wait(registry, jobs, tasks: list[dict], out: Path, quiet: bool = False,
     return ok
 
 
-def status(registry, out: Path) -> dict:
-    """Cells done / failed / waiting, after merging what the shards hold: the cells of the
-    submitted SLURM jobs (OUT/jobs.json), else the cells in the tables."""
+def status(registry, out: Path, specs: list[RunSpec]) -> dict:
+    """This suite's cells (from its specs) done / failed / not done yet (waiting, running or
+    not submitted), after merging what the shards hold."""
     out = Path(out)
     results.collect(out)
-    entries = json.loads((out / JOBS).read_text())["jobs"] if (out / JOBS).exists() else []
     done = results.completed_run_ids(out)
     sm = results.read_summary(out)
     failed_ids = set(sm.loc[sm["status"] != "completed", "run_id"]) if sm is not None else set()
     counts = {"done": 0, "failed": 0, "waiting": 0}
-    if not entries and sm is not None and "cell" in sm.columns:  # local workers: the tables
-        entries = [{"task": {"run_ids": list(g["run_id"])}} for _, g in sm.groupby("cell")]
-    for e in entries:
-        ids = e["task"]["run_ids"]
+    for cell in cells(specs):
+        ids = [s.run_id(s.dx(registry)) for s in cell]
         key = ("done" if all(i in done for i in ids) else
                "failed" if any(i in failed_ids for i in ids) else "waiting")
         counts[key] += 1

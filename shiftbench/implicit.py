@@ -11,7 +11,8 @@ symmetric positive definite (Wendland C2 is a positive-definite function). Ht is
 assembled in numba straight into BSR arrays (2x2 blocks) and solved with conjugate
 gradients. The outer loop (NIIPS paper, Algorithm 1, with the loop condition read as
 docs/equations.md §6.3 proposes) runs while L_inf(h |grad C|) over A > threshold AND the
-accumulated shift is below the cap.
+accumulated shift is below the cap; an iteration that raises L_inf ends it too. Each call
+reports why it stopped (``stop_<reason>``).
 
 Free-surface handling (docs/equations.md §6.5), parameter ``free_surface``:
 ``literal``   surface particles fixed, their neighbours treated as interior (the paper);
@@ -36,6 +37,10 @@ from shiftbench.sph.kernel_sums import FAST, grad_concentration
 from shiftbench.sph.surface import mark_support
 
 FREE_SURFACE_MODES = ("literal", "project", "band", "reference")
+#: why an outer loop stopped (diagnostics stop_<reason>: 1 for the reason of this call):
+#: L_inf at or below the threshold (or nothing to solve), the cap reached, an iteration that
+#: raised L_inf, the iteration limit
+STOP_REASONS = ("threshold", "cap", "no_decrease", "max_outer")
 LAMBDA_BAND = 0.75
 
 # -- assembly and conjugate gradients ---------------------------------------------------------
@@ -215,9 +220,14 @@ IMPLICIT_PARAMETERS = {
                            low_open=True),
     "cap": Parameter(0.05, "dx", "maximum accumulated shift per time step, 0 = none", low=0.0),
     "cap_mode": Parameter("particle", "-",
-                          "per-particle clamp of the increment or one global scale factor",
+                          "the increment that would take a particle past the cap: clamped for "
+                          "that particle only (particle), or scaled as a whole (global); either "
+                          "way the loop then ends (Algorithm 1); docs/equations.md §6.3",
                           choices=("particle", "global")),
     "max_outer": Parameter(20, "-", "maximum outer iterations per call", low=1),
+    "on_rise": Parameter("stop", "-", "an outer iteration that raises L_inf: ends the loop "
+                         "(stop) or not (continue, Algorithm 1 as written); "
+                         "docs/equations.md §6.3", choices=("stop", "continue")),
     "free_surface": Parameter("literal", "-", "free-surface treatment (docs/equations.md §6.5)",
                               choices=FREE_SURFACE_MODES),
     "surface_detector": Parameter("marrone", "-", "free-surface detector", choices=("marrone", "lambda")),
@@ -303,6 +313,7 @@ class ImplicitShifter(Shifter):
         else:
             rows = free
         err_before = float(hg.max()) if rows.size else 0.0
+        over = int(np.count_nonzero(hg > self.threshold))  # Algorithm 1's triggers (line 8)
         s = np.zeros((2, rows.shape[0]))
         cap = self.cap * dx if self.cap > 0 else np.inf
         outer = cg_iters = 0
@@ -310,8 +321,17 @@ class ImplicitShifter(Shifter):
         flagged = np.zeros(state.n, np.bool_)
         flagged[rows] = True
         err = err_before
-        while rows.size and err > self.threshold and outer < self.max_outer and \
-                np.sqrt((s * s).sum(axis=0)).max(initial=0.0) < cap * (1 - 1e-12):
+        stop = None
+        while stop is None:
+            # Algorithm 1, line 12 (with "<" for the cap, docs/equations.md §6.3)
+            if not rows.size or err <= self.threshold:
+                stop = "threshold"
+            elif np.sqrt((s * s).sum(axis=0)).max(initial=0.0) >= cap * (1 - 1e-12):
+                stop = "cap"
+            elif outer >= self.max_outer:
+                stop = "max_outer"
+            if stop is not None:
+                break
             d = self._solve(x, vol[rows], nl, h, rows, g, ctx)
             if np.isfinite(cap):
                 lam = increment_scale(s, d, cap)
@@ -330,13 +350,17 @@ class ImplicitShifter(Shifter):
                 flagged[rows] = True
             g = self._rhs(x, vol, nl, h, rows, surface, near, depth, walled)
             hg = h * np.hypot(g[0], g[1])
-            err = float(hg.max()) if rows.size else 0.0
+            err, err_previous = (float(hg.max()) if rows.size else 0.0), err
+            if err > err_previous and err > self.threshold and self.on_rise == "stop":
+                stop = "no_decrease"  # the iteration made L_inf worse: more would not help
         dr = np.zeros((2, state.n))
         dr[:, rows] = s
         return ShiftResult(
             displacement=dr, flagged=flagged, iterations=outer, system_size=2 * int(rows.size),
             residual=residual, correct_fields=self.taylor_correction,
             extra={"flagged_count": float(flagged.sum()), "system_fraction": rows.size / state.n,
+                   "over_threshold_fraction": over / state.n,
+                   **{f"stop_{r}": float(stop == r) for r in STOP_REASONS},
                    "cg_iterations": float(cg_iters), "linf_before": err_before,
                    "linf_after": err, "max_accumulated_over_dx":
                        float(np.sqrt((s * s).sum(axis=0)).max(initial=0.0)) / dx})
@@ -414,12 +438,14 @@ def _depth_kernel(x, y, ptr, idx, period, fs, dx, rows, out):
                 rx = kernels.min_image(x[i] - x[j], px, ipx)
                 ry = kernels.min_image(y[i] - y[j], py, ipy)
                 best = min(best, rx ** 2 + ry ** 2)
-        out[i] = int(math.floor(math.sqrt(best) / dx + 0.5)) if best < 1e300 else 1 << 30
+        # layer 1 at least: a non-surface particle closer than dx/2 to a surface particle is
+        # a second-layer particle out of place, not part of the surface layer
+        out[i] = max(int(math.floor(math.sqrt(best) / dx + 0.5)), 1) if best < 1e300 else 1 << 30
 
 
 def _depth_layers(pos, nl, dx, fs, near):
     """Layer index below the surface on the ``near`` particles: k = about k dx from the
-    nearest surface particle (0 on the surface, a large number elsewhere)."""
+    nearest surface particle, at least 1 (0 on the surface, a large number elsewhere)."""
     out = np.full(pos.shape[1], 1 << 30, np.int64)
     out[fs] = 0
     _depth_kernel(pos[0], pos[1], nl.ptr, nl.idx, nl.period, fs, dx, np.flatnonzero(near), out)

@@ -78,8 +78,10 @@ def state() -> dict:
 def hygiene(before: dict, after: dict, cores_in_use: int) -> dict:
     """Summary columns from the states at the start and the end of a run. Busy: a one-minute
     load average above the cores this invocation uses (+ 0.5 for the average's lag) at
-    either end, i.e. something else ran beside it."""
-    busy = max(before["load"], after["load"]) > cores_in_use + 0.5
+    either end, i.e. something else ran beside it, or above the cores the process may run
+    on (an invocation that asks for more cores than there are oversubscribes them itself)."""
+    cores = min(before["affinity"], after["affinity"]) or os.cpu_count() or 1
+    busy = max(before["load"], after["load"]) > min(cores_in_use, cores) + 0.5
     return {"host": socket.gethostname(), "job_id": job_id(),
             "load_start": before["load"], "load_end": after["load"],
             "cpu_governor": before["governor"] if before["governor"] == after["governor"]

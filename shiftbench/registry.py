@@ -62,7 +62,7 @@ class Registry:
                 origin = origins.get(impl.plugin_name, impl.plugin_name)
                 try:
                     classes = list(impl.function() or [])
-                except Exception as exc:  # a broken plugin must not break the tool
+                except (Exception, SystemExit) as exc:  # a broken plugin must not break the tool
                     self.unavailable.append(Unavailable(impl.plugin_name, origin, _why(exc)))
                     continue
                 for cls in classes:
@@ -143,7 +143,7 @@ def load(plugins_dirs=(), block=(), autoload: bool | None = None) -> Registry:
         origin = "built-in" if builtin else f"{dist} {ep.dist.version}"
         try:
             module = ep.load()
-        except Exception as exc:
+        except (Exception, SystemExit, KeyboardInterrupt) as exc:  # sys.exit() at import too
             unavailable.append(Unavailable(ep.name, origin, _why(exc)))
             continue
         register(module, ep.name, origin)
@@ -158,7 +158,7 @@ def load(plugins_dirs=(), block=(), autoload: bool | None = None) -> Registry:
             origin = f"file {path}"
             try:
                 module = _import_file(path)
-            except Exception as exc:
+            except (Exception, SystemExit, KeyboardInterrupt) as exc:  # sys.exit() at import too
                 unavailable.append(Unavailable(path.stem, origin, _why(exc)))
                 continue
             register(module, f"file:{path}", origin)

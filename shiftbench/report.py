@@ -85,7 +85,8 @@ def numeric_metrics(ts: pd.DataFrame) -> list[str]:
     skip = set(IDENT) | {m.name for m in DIAGNOSTICS} | {
         "flagged_fraction", "shift_iterations", "system_size", "residual"}
     return [c for c in ts.columns if c not in skip and not c.startswith("shift_")
-            and pd.api.types.is_numeric_dtype(ts[c]) and not pd.api.types.is_bool_dtype(ts[c])]
+            and pd.api.types.is_numeric_dtype(ts[c]) and not pd.api.types.is_bool_dtype(ts[c])
+            and ts[c].notna().any()]  # a column of another case's runs: nothing to draw
 
 
 # -- one case's part of a report -----------------------------------------------------------------
@@ -179,22 +180,30 @@ def accuracy_table(cr: CaseReport) -> pd.DataFrame:
         row.update({r.key: reading_value(run, r, completed) for r in readings})
         moved = run["flagged_fraction_mean"].iloc[1:] if "flagged_fraction_mean" in run else []
         row["flagged_mean"] = float(np.mean(moved)) if len(moved) else math.nan
-        row["flagged_max"] = float(np.max(moved)) if len(moved) else math.nan
+        # the largest share of one step (older tables: of a sample interval's mean)
+        most = run["flagged_fraction_max"].iloc[1:] if "flagged_fraction_max" in run else moved
+        row["flagged_max"] = float(np.max(most)) if len(most) else math.nan
         row["cpu_s"], row["wall_s"] = s["cpu_s"], s["wall_s"]
         rows.append(row)
     acc = pd.DataFrame(rows)
     if acc.empty:
         return acc
+    acc = acc.sort_values("dx", kind="stable", ascending=False).reset_index(drop=True)
     for comp in (cr.cls.comparisons if cr.cls is not None else ()):
         key = comp.reading.key
         ref = acc[acc["label"] == comp.reference].groupby("dx")[key].median() if key in acc else {}
         acc[comp.name] = [1.0 - abs(r[key]) / abs(ref[r["dx"]])
                           if key in acc and r["dx"] in ref and ref[r["dx"]] != 0 else math.nan
                           for _, r in acc.iterrows()]
-    base = (acc[(acc["label"] == cr.baseline) & (acc["status"] == "completed")]
-            .groupby("dx")["cpu_s"].median())
-    acc[RELATIVE_CPU] = [r["cpu_s"] / base[r["dx"]] if r["dx"] in base.index else math.nan
-                         for _, r in acc.iterrows()]
+    # each run over the baseline of its own cell and invocation (relative_cpu_table)
+    cells = _cells(cr.sm)
+    is_base = (cr.sm["label"] == cr.baseline) & (cr.sm["status"] == "completed")
+    base = pd.Series(cr.sm.loc[is_base, "cpu_s"].to_numpy(), index=cells[is_base].to_numpy())
+    base = base[~base.index.duplicated()]
+    cell_of = dict(zip(cr.sm["run_id"], cells))
+    acc[RELATIVE_CPU] = [r["cpu_s"] / base[cell_of[r["run_id"]]]
+                         if r["status"] == "completed" and cell_of[r["run_id"]] in base.index
+                         else math.nan for _, r in acc.iterrows()]
     return acc
 
 
@@ -203,9 +212,14 @@ SPREAD_WARN = 0.10
 
 
 def _cells(done: pd.DataFrame) -> pd.Series:
-    """Each run's cell (tables written before cells existed: dx and repetition)."""
+    """Each run's cell and invocation: a ratio pairs a run with the baseline run of the same
+    cell made by the same command, never with one from another invocation (tables written
+    before cells or invocations existed: dx and repetition, or the cell alone)."""
     fallback = done["dx"].astype(str) + ".r" + done["repeat"].astype(str)
-    return done["cell"].fillna(fallback) if "cell" in done.columns else fallback
+    cell = done["cell"].fillna(fallback) if "cell" in done.columns else fallback
+    if "invocation" in done.columns:
+        cell = cell + "@" + done["invocation"].fillna("").astype(str)
+    return cell
 
 
 def relative_cpu_table(cr: CaseReport) -> pd.DataFrame:
@@ -371,9 +385,10 @@ def _readings_text(cr: CaseReport, acc: pd.DataFrame) -> str:
     for c in (cr.cls.comparisons if cr.cls is not None else ()):
         parts.append(f"* `{c.name}`: {c.doc or ''} 1 - |{c.reading.key}| / |same of "
                      f"`{c.reference}`| at the same dx")
-    parts.append("* moved per step: share of particles the shifter displaced per step "
-                 "(mean and max over the samples); rel. CPU: cpu_s over the median cpu_s of "
-                 f"`{cr.baseline}` at the same dx" if cr.baseline else
+    parts.append("* moved per step: share of particles the shifter displaced per step (mean "
+                 "over the steps, and the largest single step's); rel. CPU: cpu_s over the "
+                 f"cpu_s of `{cr.baseline}` in the same cell (dx, repetition) and command, "
+                 "median over the repetitions" if cr.baseline else
                  "* rel. CPU: no baseline method in these runs")
     missing = sorted({r.t for r in cr.readings() if r.t is not None
                       and r.key in acc and acc[r.key].isna().any()})
@@ -658,11 +673,12 @@ def _machine(sm: pd.DataFrame) -> str:
 
 
 def build(results_dir: Path, out: Path | None = None, registry=None, command: str = "",
-          baseline: str | None = None) -> Path:
+          baseline: str | None = None, note=None) -> Path:
     """Write the report of results_dir into out (default results_dir/report): one set of
     tables and figures per case (in a subfolder per case when there are several) and
     index.md. ``baseline`` is the label relative CPU times divide by (default: the
-    invocation's, else the no-op shifter's runs)."""
+    invocation's, else the no-op shifter's runs). ``note(text)`` is told of each case
+    reported without its declarations (its plugin is not loaded here)."""
     from shiftbench.runner import versions
     results_dir = Path(results_dir)
     out = Path(out) if out is not None else results_dir / "report"
@@ -687,6 +703,9 @@ def build(results_dir: Path, out: Path | None = None, registry=None, command: st
         cls = None
         if registry is not None and case in registry.entries["cases"]:
             cls = registry.get("cases", case)
+        elif note is not None:
+            note(f"case '{case}' is not registered here (is its plugin loaded? --plugins-dir): "
+                 "reported from the tables alone, without its units, readings and figures")
         where = out / case if len(cases) > 1 else out
         where.mkdir(exist_ok=True)
         cr = CaseReport(case, cls, cts, csm, results_dir, where, baseline)
@@ -704,8 +723,10 @@ def build(results_dir: Path, out: Path | None = None, registry=None, command: st
         f"* results: `{_relative(results_dir, out)}` (relative to this report)\n"
         f"* command: `{_command(command, out)}` (paths relative to this report)\n"
         f"* machine: {_machine(sm)}; numba threads {threads}\n"
-        f"* baseline of relative CPU times: `{baseline}`\n"
-        f"* versions: {', '.join(f'{k} {v}' for k, v in versions().items())}\n\n"
+        + (f"* baseline of relative CPU times: `{baseline}`\n" if baseline else
+           "* baseline of relative CPU times: none (no run of the no-op shifter, and none "
+           "named with --baseline): no relative CPU times\n")
+        + f"* versions: {', '.join(f'{k} {v}' for k, v in versions().items())}\n\n"
         + "\n".join(sections))
     return out
 

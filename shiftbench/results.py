@@ -66,10 +66,14 @@ def check_tables(out: Path) -> None:
     for name in (SUMMARY, TIMESERIES):
         if (out / name).exists():
             _read_table(out / name)
+    if (out / SNAPSHOTS).is_symlink():
+        raise DamagedTable(f"'{out / SNAPSHOTS}' is a link out of the results folder; shiftbench "
+                           "writes snapshots only inside it (remove the link)")
     if (out / META).exists():
         try:
             meta = json.loads((out / META).read_text())
             assert isinstance(meta.get("invocations"), list)
+            assert all(isinstance(entry, dict) for entry in meta["invocations"])
         except Exception:
             raise DamagedTable(f"'{out / META}' is damaged (not the JSON shiftbench writes); move "
                                "it away or choose another output folder") from None
@@ -89,6 +93,16 @@ def _read_table(path: Path) -> pd.DataFrame:
     if "run_id" not in table.columns:
         raise DamagedTable(f"'{path}' is not a shiftbench table (no run_id column); move it away "
                            "or choose another output folder")
+    if path.name == SUMMARY:
+        twice = table["run_id"][table["run_id"].duplicated()]
+        if len(twice):
+            times = int((table["run_id"] == twice.iloc[0]).sum())
+            raise DamagedTable(f"'{path}' holds run {twice.iloc[0]} {times} times (shiftbench "
+                               "writes one row per run); move it away or choose another output "
+                               "folder")
+        if "status" in table.columns and not all(isinstance(v, str) for v in table["status"]):
+            raise DamagedTable(f"'{path}': its status column holds something other than text; "
+                               "move it away or choose another output folder")
     return table
 
 
@@ -174,6 +188,9 @@ def write_snapshots(out: Path, run_id: str, arrays: dict) -> None:
     if not arrays:
         return
     folder = out / SNAPSHOTS
+    if folder.is_symlink() or (folder.exists() and folder.resolve().parent != Path(out).resolve()):
+        raise DamagedTable(f"'{folder}' is a link out of the results folder; shiftbench writes "
+                           "snapshots only inside it (remove the link)")
     folder.mkdir(exist_ok=True)
     _atomic(folder / f"{run_id}.npz", lambda p: np.savez_compressed(open(p, "wb"), **arrays))
 
@@ -220,8 +237,8 @@ def read_summary(out: Path) -> pd.DataFrame | None:
 def load(out: Path) -> tuple[pd.DataFrame, pd.DataFrame, dict]:
     """(timeseries, summary, meta) of a results folder."""
     out = Path(out)
+    check_tables(out)  # before anything is parsed: a damaged file is a one-line error
     meta = json.loads((out / META).read_text()) if (out / META).exists() else {}
-    check_tables(out)
     ts = (pd.read_parquet(out / TIMESERIES) if (out / TIMESERIES).exists()
           else pd.DataFrame(columns=["run_id", "t"]))
     sm = pd.read_parquet(out / SUMMARY)
@@ -244,15 +261,21 @@ def collect(out: Path) -> int:
         if not (shard / SUMMARY).exists():
             continue
         ts, sm, _ = load(shard)
-        have = set()
+        have, finished = set(), {}
         if (out / SUMMARY).exists():
             main = _read_table(out / SUMMARY)
             if "attempt" in main.columns:
                 have = set(zip(main["run_id"], main["attempt"].astype(str)))
+            stamps = main["finished_at"] if "finished_at" in main.columns else 0.0
+            finished = dict(zip(main["run_id"], pd.Series(stamps, index=main.index).fillna(0.0)))
         for summary in sm.to_dict("records"):
             key = (summary["run_id"], str(summary.get("attempt")))
             if key in have:
                 continue
+            stamp = summary.get("finished_at")
+            stamp = 0.0 if stamp is None or stamp != stamp else float(stamp)
+            if summary["run_id"] in finished and stamp <= finished[summary["run_id"]]:
+                continue  # the main tables hold a newer (or as old) attempt: never go back
             rows = ts[ts["run_id"] == summary["run_id"]].drop(columns=["attempt"], errors="ignore")
             rows = rows.dropna(axis=1, how="all")  # columns of the shard's other runs
             snaps = None

@@ -38,6 +38,9 @@ DIAGNOSTICS = (
     Metric("flagged_fraction_mean", "-", "share of particles the shifter moved per step, mean "
            "over the steps since the previous sample", group="shifted particles", relative=True,
            lower_is_better=None),
+    Metric("flagged_fraction_max", "-", "share of particles the shifter moved per step, "
+           "largest over the steps since the previous sample", group="shifted particles",
+           relative=True, lower_is_better=None),
     Metric("wall_limited_fraction_mean", "-", "share of particles whose shift the solver "
            "restricted next to a wall, mean over the steps since the previous sample",
            group="shifted particles", relative=True, lower_is_better=None),
@@ -56,6 +59,9 @@ DIAGNOSTICS = (
 SNAPSHOT_FIELDS = ("x", "y", "speed", "free_surface", "near_surface", "moved", "wall_x", "wall_y")
 #: identification columns of a time-series row (not metrics)
 IDENT = ("run_id", "attempt", "case", "shifter", "label", "solver", "dx", "repeat", "step", "t")
+#: columns a case's measure() may not return: the runner writes them
+RESERVED = frozenset(IDENT) | {m.name for m in DIAGNOSTICS} | {
+    "flagged_fraction", "flagged_fraction_max", "shift_iterations", "system_size", "residual"}
 
 
 def parse_variant(text: str) -> tuple[str, dict[str, str]]:
@@ -70,6 +76,8 @@ def parse_variant(text: str) -> tuple[str, dict[str, str]]:
             key, eq, value = item.partition("=")
             if not eq or not key.strip().isidentifier():
                 raise ParameterError(f"shifter variant '{text}': '{item}' is not key=value")
+            if key.strip() in params:
+                raise ParameterError(f"shifter variant '{text}' gives '{key.strip()}' twice")
             params[key.strip()] = value.strip()
     if not name.isidentifier():
         raise ParameterError(f"shifter '{text}' is not a name or name[key=value,...]")
@@ -152,6 +160,19 @@ class RunSpec:
         return f"{self.case}.{hashlib.sha1(key.encode()).hexdigest()[:8]}.r{self.repeat}"
 
 
+#: the environment variable carrying the id of the command a run belongs to (the command line
+#: sets it; its worker processes and SLURM tasks inherit it)
+INVOCATION_ENV = "SHIFTBENCH_INVOCATION"
+
+
+def invocation_id() -> str:
+    """The id of the invocation this process works for (made here if none was set)."""
+    if not os.environ.get(INVOCATION_ENV):
+        import uuid
+        os.environ[INVOCATION_ENV] = uuid.uuid4().hex[:12]
+    return os.environ[INVOCATION_ENV]
+
+
 def versions() -> dict[str, str]:
     import numba
     import pandas
@@ -195,12 +216,38 @@ def sample_times(t_end: float, sample_dt: float, instants) -> np.ndarray:
     return times[times <= t_end]
 
 
+def checked_state(case, state):
+    """The state a case built, checked before any compiled code sees it: data (5, N) and
+    mass (N,) finite float64 (made contiguous), masses and densities > 0, N >= 1; a
+    ValueError naming the case otherwise (a wrong shape would crash compiled code)."""
+    from shiftbench.api import ParticleState
+    where = f"{case.name}.build()"
+    if not isinstance(state, ParticleState):
+        raise ValueError(f"{where} returned {type(state).__name__}, not a ParticleState")
+    data, mass = np.asarray(state.data), np.asarray(state.mass)
+    if data.ndim != 2 or data.shape[0] != 5 or data.shape[1] < 1:
+        raise ValueError(f"{where}: data has shape {data.shape}, expected (5, N) with N >= 1 "
+                         "(rows x, y, u, v, rho)")
+    if mass.shape != (data.shape[1],):
+        raise ValueError(f"{where}: mass has shape {mass.shape}, expected ({data.shape[1]},)")
+    for name, a in (("data", data), ("mass", mass)):
+        if not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
+            raise ValueError(f"{where}: {name} holds {a.dtype}, expected float64")
+    state.data = np.ascontiguousarray(data, dtype=np.float64)
+    state.mass = np.ascontiguousarray(mass, dtype=np.float64)
+    if not (np.isfinite(state.data).all() and np.isfinite(state.mass).all()):
+        raise ValueError(f"{where}: the initial state holds NaN or Inf")
+    if (state.mass <= 0).any() or (state.data[4] <= 0).any():
+        raise ValueError(f"{where}: masses and densities must be > 0")
+    return state
+
+
 class Simulation:
     """Case + solver + shifter on one particle state; advance() is one timed step."""
 
     def __init__(self, case, solver, shifter) -> None:
         self.case, self.solver, self.shifter = case, solver, shifter
-        self.state = case.build(solver.equation_of_state(case))
+        self.state = checked_state(case, case.build(solver.equation_of_state(case)))
         solver.setup(case, self.state)
         shifter.setup(case, solver)
         self.dt = solver.time_step()
@@ -210,6 +257,8 @@ class Simulation:
         self.moved_fraction = 0.0   # share of particles moved in the last step
         self.max_shift = 0.0        # max |dr| of the last step [m]
         self.moved_sum = 0.0        # sum of moved fractions since the last sample
+        self.moved_max = 0.0        # their largest
+        self.extra_stats: dict[str, list[float]] = {}  # shifter extra: [sum, max] since then
         self.wall_limited_sum = 0.0  # same, of shares the solver's wall guard restricted
         self.steps_since_sample = 0
         self.shift_phases: dict[str, float] = {}  # ShiftContext timers summed over the run
@@ -254,6 +303,11 @@ class Simulation:
         self.moved_fraction = moved / state.n
         self.max_shift = max_shift
         self.moved_sum += self.moved_fraction
+        self.moved_max = max(self.moved_max, self.moved_fraction)
+        for key, value in res.extra.items():
+            stat = self.extra_stats.setdefault(key, [0.0, -math.inf])
+            stat[0] += value
+            stat[1] = max(stat[1], value)
         self.wall_limited_sum += limited / state.n
         self.steps_since_sample += 1
 
@@ -311,9 +365,15 @@ class Simulation:
         if state.walls is not None:
             row["wall_limited_fraction_mean"] = (self.wall_limited_sum
                                                  / max(self.steps_since_sample, 1))
+        row["flagged_fraction_max"] = self.moved_max
         if res:
             row.update({f"shift_{k}": float(v) for k, v in res.extra.items()})
+        steps = max(self.steps_since_sample, 1)
+        for key, (total, most) in self.extra_stats.items():  # over every step, not the sample's
+            row[f"shift_{key}_mean"] = total / steps
+            row[f"shift_{key}_max"] = most
         self.moved_sum, self.wall_limited_sum, self.steps_since_sample = 0.0, 0.0, 0
+        self.moved_max, self.extra_stats = 0.0, {}
         return row
 
     def snapshot(self) -> dict[str, np.ndarray]:
@@ -377,19 +437,21 @@ def available_memory() -> float:
         return math.inf
 
 
-def estimated_steps(case) -> float:
-    """Time steps to t_end at CFL 1 (dt = h / c0), before anything is built."""
-    return case.t_end * case.c0 / case.h
+def estimated_steps(case, solver=None) -> float:
+    """Time steps to t_end, before anything is built: at the solver's planned time step, or
+    at CFL 1 (dt = h / c0) without a solver."""
+    dt = solver.planned_time_step(case) if solver is not None else case.h / case.c0
+    return case.t_end / dt if dt > 0 else math.inf
 
 
-def check_size(case) -> None:
+def check_size(case, solver=None) -> None:
     """Refuse, with the numbers, a run that cannot fit this machine's memory or would take
     days, before anything is built (unless SHIFTBENCH_ALLOW_LARGE=1)."""
     n = case.estimated_particles()
     if n is None or os.environ.get(ALLOW_LARGE, "").strip() not in ("", "0"):
         return
     need, have = n * BYTES_PER_PARTICLE, available_memory()
-    steps = estimated_steps(case)
+    steps = estimated_steps(case, solver)
     if need > 0.7 * have:
         raise ParameterError(
             f"{case.name} at dx = {case.dx:g} m needs about {n:.3g} particles and "
@@ -401,14 +463,37 @@ def check_size(case) -> None:
             f"= {n * steps:.2g} particle-steps, days of computing (--allow-large to run it)")
 
 
+def canonical(registry, spec: RunSpec) -> RunSpec:
+    """spec checked (every component built) and with its given parameters in one spelling,
+    so that one configuration has one run id: a string value becomes its converted value's
+    text ("0.10" -> "0.1", "1E-5" -> "1e-05"); typed values (from a suite file) stay typed."""
+    case, solver, shifter = build_components(registry, spec)
+
+    def tidy(given, component):
+        return {k: _fmt(component.params[k]) if isinstance(v, str) else component.params[k]
+                for k, v in given.items()}
+    return RunSpec(spec.case, spec.shifter, spec.solver, tidy(spec.case_params, case),
+                   tidy(spec.solver_params, solver), tidy(spec.shifter_params, shifter),
+                   spec.repeat, spec.sample_dt)
+
+
+def unique(specs: list[RunSpec], registry) -> list[RunSpec]:
+    """specs without repeats of one run id (``lniips`` and ``lniips[]``, ``dx = [0.1, 0.1]``),
+    in their order."""
+    seen: dict[str, RunSpec] = {}
+    for spec in specs:
+        seen.setdefault(spec.run_id(spec.dx(registry)), spec)
+    return list(seen.values())
+
+
 def build_components(registry, spec: RunSpec):
     """Instantiate and check (case, solver, shifter); raises ParameterError on bad input."""
     case = registry.get("cases", spec.case)(**spec.case_params)
     case.check()
-    check_size(case)
     check_sampling(case, spec.sample_dt)
     solver = registry.get("solvers", spec.solver)(**spec.solver_params)
     solver.check(case)
+    check_size(case, solver)
     shifter = registry.get("shifters", spec.shifter)(**spec.shifter_params)
     return case, solver, shifter
 
@@ -426,7 +511,8 @@ def warm_up(case, solver, shifter, steps: int = 3) -> float:
     return time.perf_counter() - t0
 
 
-def prime_cache(specs: list[RunSpec], plugins_dirs=(), note=None) -> None:
+def prime_cache(specs: list[RunSpec], plugins_dirs=(), note=None,
+                timeout: float | None = None) -> None:
     """Compile the numba code of these runs in a child process, so that this process loads
     it from numba's cache, and check the compiled code there (shiftbench.selfcheck).
 
@@ -436,7 +522,8 @@ def prime_cache(specs: list[RunSpec], plugins_dirs=(), note=None) -> None:
     process. If it crashes (a signal) or a check fails, the cache is cleared and the child
     runs once more; a second failure raises compiled.CacheError. A child that fails in
     another way costs nothing: this process then compiles for itself and reports the
-    plugin's error in its run. ``note(text)`` receives the one-line messages (stderr)."""
+    plugin's error in its run. ``note(text)`` receives the one-line messages (stderr);
+    ``timeout`` [s] limits each warm-up as it limits each run."""
     if note is None:
         def note(text):
             print(f"shiftbench: {text}", file=sys.stderr, flush=True)
@@ -445,7 +532,7 @@ def prime_cache(specs: list[RunSpec], plugins_dirs=(), note=None) -> None:
                     for s in specs})
     folder = compiled.root()
     for attempt in (1, 2):
-        outcome = _run_prime_child(configs, plugins_dirs, note)
+        outcome = _run_prime_child(configs, plugins_dirs, note, timeout)
         if outcome is None:
             return
         if attempt == 1:
@@ -457,12 +544,12 @@ def prime_cache(specs: list[RunSpec], plugins_dirs=(), note=None) -> None:
         "(remove that folder by hand, or report the numbers to the developers)")
 
 
-def _run_prime_child(configs, plugins_dirs, note) -> str | None:
+def _run_prime_child(configs, plugins_dirs, note, timeout) -> str | None:
     """Run the priming child; None if it passed or failed harmlessly, else why it failed."""
     code = ("import sys, json\nfrom shiftbench.runner import _prime_child\n"
-            "_prime_child(int(sys.argv[1]), json.loads(sys.argv[2]), json.loads(sys.argv[3]))")
+            "_prime_child(int(sys.argv[1]), *map(json.loads, sys.argv[2:]))")
     proc = subprocess.Popen([sys.executable, "-c", code, str(os.getpid()), json.dumps(configs),
-                             json.dumps([str(d) for d in plugins_dirs])],
+                             json.dumps([str(d) for d in plugins_dirs]), json.dumps(timeout)],
                             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     stage, result = "start-up", None
     try:
@@ -502,7 +589,8 @@ def _say(kind: str, text: str) -> None:
     print(kind, text, flush=True)
 
 
-def _prime_child(parent: int, configs: list[str], plugins_dirs: list[str]) -> None:
+def _prime_child(parent: int, configs: list[str], plugins_dirs: list[str],
+                 timeout: float | None = None) -> None:
     from shiftbench import selfcheck
     from shiftbench.registry import load
     compiled.die_with_parent(parent)
@@ -512,15 +600,18 @@ def _prime_child(parent: int, configs: list[str], plugins_dirs: list[str]) -> No
             case, case_params, solver, solver_params, shifter, shifter_params = json.loads(text)
             _say("stage", f"the warm-up of {case} with {shifter}")
             try:
-                warm_up(*build_components(registry, RunSpec(case, shifter, solver, case_params,
-                                                            solver_params, shifter_params)))
-            except Exception:  # the parent reports any real problem when it runs
+                with signals.time_limit(timeout):
+                    warm_up(*build_components(registry, RunSpec(
+                        case, shifter, solver, case_params, solver_params, shifter_params)))
+            except BaseException:  # a plugin's exit or hang too: the parent's run reports it
                 pass
         _say("stage", "the self-check")
         result = selfcheck.run(registry)
         result["rejected"] = compiled.rejected()
         compiled.record_check(result)
     _say("result", json.dumps(result))
+    sys.stdout.flush()
+    os._exit(0)  # done: a thread a plugin started must not keep this process alive
 
 
 def execute(registry, spec: RunSpec, threads: int, progress: bool = False,
@@ -558,8 +649,13 @@ def execute(registry, spec: RunSpec, threads: int, progress: bool = False,
         nonlocal sample_s
         s0 = time.perf_counter()
         forces = sim.body_forces()
-        rows.append({**ident, "step": sim.step, "t": sim.t, **case.measure(sim.state, sim.t),
-                     **forces, **sim.diagnostics()})
+        measured = case.measure(sim.state, sim.t)
+        taken = sorted(set(measured) & RESERVED)
+        if taken:
+            raise ValueError(f"{case.name}.measure() returns the runner's own columns: "
+                             f"{', '.join(taken)}")
+        rows.append({**ident, "step": sim.step, "t": sim.t, **measured, **forces,
+                     **sim.diagnostics()})
         if round(sim.t, 9) in snapshot_at:
             fields = sim.snapshot()
             own = case.snapshot_fields(sim.state, sim.t)
@@ -576,7 +672,7 @@ def execute(registry, spec: RunSpec, threads: int, progress: bool = False,
     before = machine.state()
     rss_before, own_peak = float("nan"), False
     try:
-        with signals.time_limit(timeout):
+        with signals.time_limit(timeout), signals.no_process_exit():
             compile_s = warm_up(case, solver, shifter)
             gc.collect()  # the previous run's cycles, so that they do not count as "before"
             rss_before = machine.rss()
@@ -656,6 +752,7 @@ def execute(registry, spec: RunSpec, threads: int, progress: bool = False,
         "neighbor_builds": nlist.builds if nlist is not None else 0,
         # the base class's no-op: the natural denominator of relative CPU times
         "shifts_nothing": type(shifter).shift is Shifter.shift,
+        "invocation": invocation_id(), "finished_at": time.time(),
         "threads": threads, "git_sha": git_sha(), "machine": platform.machine(),
         "cpu_model": cpu_model(), "cpu_count": os.cpu_count(), "cell": spec.cell(), **hygiene,
         "params": json.dumps({"case": case.params, "solver": solver.params,

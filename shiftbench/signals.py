@@ -8,6 +8,7 @@ plugin raised itself, which only fails that run.
 from __future__ import annotations
 
 import contextlib
+import os
 import signal
 
 _state = {"installed": False, "interrupted": False}
@@ -56,3 +57,20 @@ def time_limit(seconds: float | None):
     finally:
         signal.setitimer(signal.ITIMER_REAL, 0)
         signal.signal(signal.SIGALRM, previous)
+
+
+@contextlib.contextmanager
+def no_process_exit():
+    """Inside the block a plugin's ``os._exit(code)`` raises SystemExit instead of ending the
+    process, so that it fails its run (or check) and is reported, never an exit code 0 with
+    the runs after it missing."""
+    real = os._exit
+
+    def refuse(code=0):
+        raise SystemExit(f"a plugin called os._exit({code})")
+
+    os._exit = refuse
+    try:
+        yield
+    finally:
+        os._exit = real

@@ -22,7 +22,7 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 from shiftbench.api import ParameterError
-from shiftbench.runner import RunSpec, build_components, parse_variant
+from shiftbench.runner import RunSpec, canonical, parse_variant, unique
 
 ALL = "all"
 #: a suite with more runs than this needs an explicit override (--allow-many)
@@ -99,6 +99,10 @@ def load(name_or_path: str, registry) -> dict:
             raise ParameterError(f"unknown suite '{name_or_path}' (known: "
                                  f"{', '.join(builtin_names(registry))}, or a .toml run file)")
         path = files[name_or_path]
+    if path.is_dir():
+        raise ParameterError(f"suite file '{path}' is a folder, not a TOML run file")
+    if path.exists() and not path.is_file():
+        raise ParameterError(f"suite file '{path}' is not a regular file (a TOML run file)")
     if not path.is_file():
         raise ParameterError(f"suite file '{path}' does not exist")
     try:
@@ -137,7 +141,7 @@ def sweep(case_params: dict) -> list[dict]:
 
 
 def plan(suite: dict, registry, profile: str | None = None, shifters: list[str] | None = None,
-         repeat: int | None = None) -> tuple[list[RunSpec], dict]:
+         repeat: int | None = None, allow_many: bool = False) -> tuple[list[RunSpec], dict]:
     """The run specs of a suite (interleaved by repetition) and the resolved settings.
 
     A shifter entry may be a variant, ``"method[key=value]"``: it runs under that label,
@@ -170,16 +174,20 @@ def plan(suite: dict, registry, profile: str | None = None, shifters: list[str] 
                 "suite" + (f"; did you mean '{close[0]}'?" if close else
                            f" (shifters: {', '.join(names)})"))
     sample_dt = float(settings.get("sample_dt", registry.get("cases", suite["case"]).sample_dt))
+    points = sweep(case_params)
+    planned = int(settings.get("repeat", 1)) * len(points) * len(variants)
+    if planned > MAX_RUNS and not allow_many:  # before any spec is built
+        raise ParameterError(f"the suite has {planned} runs (more than {MAX_RUNS}); pass "
+                             "--allow-many if you mean it")
     specs = []
     for rep in range(int(settings.get("repeat", 1))):
-        for point in sweep(case_params):
+        for point in points:
             for name, extra in variants:
                 spec = RunSpec(suite["case"], name, settings.get("solver", "wcsph"), point,
                                solver_params, {**params.get(name, {}), **extra}, rep, sample_dt)
-                build_components(registry, spec)  # checks names and parameters before any run
-                specs.append(spec)
+                specs.append(canonical(registry, spec))  # names, parameters checked first
     settings["profile"] = profile
-    return specs, settings
+    return unique(specs, registry), settings
 
 
 def check_size(specs: list, allow_many: bool) -> None:
@@ -190,7 +198,7 @@ def check_size(specs: list, allow_many: bool) -> None:
 
 
 def plan_all(registry, profile: str | None = None, shifters: list[str] | None = None,
-             repeat: int | None = None) -> tuple[list[RunSpec], dict]:
+             repeat: int | None = None, allow_many: bool = False) -> tuple[list[RunSpec], dict]:
     """Every registered case's default suite at one profile, one case after the other."""
     specs, threads, baselines = [], [], set()
     files = suite_files(registry)
@@ -201,7 +209,8 @@ def plan_all(registry, profile: str | None = None, shifters: list[str] | None = 
         if name not in files:
             raise ParameterError(f"case '{entry.name}' names its default suite '{name}', but "
                                  f"no {name}.toml is in {entry.cls.suites_dir()}")
-        part, settings = plan(load(name, registry), registry, profile, shifters, repeat)
+        part, settings = plan(load(name, registry), registry, profile, shifters, repeat,
+                              allow_many)
         specs += part
         threads.append(int(settings.get("threads", 1)))
         baselines.add(settings.get("baseline"))

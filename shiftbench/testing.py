@@ -265,8 +265,9 @@ def _built(cls):
     from shiftbench.registry import load
     case = cls().warmup_copy()
     case.check()
+    from shiftbench.runner import checked_state
     solver = load().get("solvers", "wcsph")()
-    return case, solver, case.build(solver.equation_of_state(case))
+    return case, solver, checked_state(case, case.build(solver.equation_of_state(case)))
 
 
 def check_case_declaration(cls):
@@ -321,6 +322,9 @@ def check_case_measures(cls):
             f"'{key}' is {type(value).__name__}, not a number"
         assert math.isfinite(value) or (key in references and math.isnan(value)), \
             f"'{key}' = {value} at t = 0"
+    from shiftbench.runner import RESERVED
+    taken = sorted(set(row) & RESERVED)
+    assert not taken, f"measure() returns the runner's own columns: {', '.join(taken)}"
     expected = {m.name for m in cls.metrics} | {m.exact for m in cls.metrics if m.exact}
     missing = sorted(expected - set(row))
     assert not missing, f"declared but not measured: {', '.join(missing)}"
@@ -361,7 +365,7 @@ def _verdicts(checks, cls) -> list[tuple[str, str, str]]:
             note = check(cls)
         except AssertionError as exc:
             out.append((label, "FAIL", str(exc)))
-        except Exception as exc:  # noqa: BLE001 - a broken plugin is a verdict, not a crash
+        except (Exception, SystemExit) as exc:  # noqa: BLE001 - a broken plugin is a verdict
             out.append((label, "ERROR", f"{type(exc).__name__}: {exc}".splitlines()[0]))
         else:
             out.append((label, "N/A" if note == "not applicable" else "PASS", check.__doc__))

@@ -42,7 +42,8 @@ def test_a_cell_is_every_method_of_one_parameter_set_and_repetition(registry):
     cells = executors.cells(specs)
     assert len(cells) == 2  # dx 0.05, two repetitions
     for cell in cells:
-        assert [s.shifter for s in cell] == ["no_shifting", "delta_plus", "niips", "lniips"]
+        assert [s.shifter for s in cell] == ["no_shifting", "delta_plus", "niips", "lniips",
+                                             "lniips", "lniips"]  # and two lniips variants
         assert len({(s.repeat, s.case_params["dx"]) for s in cell}) == 1
     assert [c[0].repeat for c in cells] == [0, 1]
 
@@ -112,7 +113,8 @@ def test_a_killed_worker_fails_its_cell_and_the_next_call_runs_it(two_cells, tmp
     victim = _workers(proc.pid)[0]
     os.kill(victim, signal.SIGKILL)
     _, err = proc.communicate(timeout=600)
-    assert proc.returncode == 0, err
+    assert proc.returncode == 1, err  # a requested run did not complete
+    assert "did not complete" in err.splitlines()[-1]
     ts, sm, _ = results.load(out)  # readable
     failed = sm[sm.status == "failed"]
     assert len(failed) >= 1 and failed.reason.str.contains("killed by signal 9").all()
@@ -153,7 +155,8 @@ def test_a_cell_runs_through_submitit_end_to_end(registry, two_cells, tmp_path):
     assert executors.wait(registry, jobs, tasks, out, quiet=True, poll=0.5) == 1
     _, sm, _ = results.load(out)
     assert len(sm) == 3 and (sm.status == "completed").all()
-    assert executors.status(registry, out) == {"done": 1, "failed": 0, "waiting": 0}
+    # counted over the suite's own cells: the second was never submitted
+    assert executors.status(registry, out, specs) == {"done": 1, "failed": 0, "waiting": 1}
 
 
 def test_slurm_without_slurm_is_one_line(two_cells, tmp_path):

@@ -157,3 +157,54 @@ def test_cap_bounds_accumulated_shift():
         mag = np.hypot(*res.displacement)
         assert mag.max() <= 0.05 * DX * (1 + 1e-9)
         assert mag.max() >= 0.05 * DX * (1 - 1e-9)  # sigma = 0.25 dx needs more than the cap
+
+
+def test_an_inner_particle_next_to_the_surface_is_not_in_the_surface_layer():
+    """free_surface=reference reads the half-plane gradient at a particle's layer below the
+    surface: a non-surface particle closer than dx/2 to a surface particle (one that has moved
+    towards it) is in layer 1, never layer 0, the surface layer's own gradient."""
+    from shiftbench.geometry import lattice_disk
+    from shiftbench.implicit import _depth_layers
+    from shiftbench.sph.surface import detect_surface
+    dx = 0.05
+    pos = np.ascontiguousarray(lattice_disk(1.0, dx))
+    state = lattice_state(pos, dx=dx)
+    nl = neighbors_of(pos, 1.5 * dx)
+    surface = detect_surface(state, nl, 1.5 * dx)
+    near = np.flatnonzero(surface.near)
+    fs = np.flatnonzero(surface.free_surface)
+    i = near[0]
+    j = fs[np.argmin(np.hypot(*(pos[:, fs] - pos[:, [i]])))]
+    pos[:, i] = pos[:, j] + 0.4 * dx * (pos[:, i] - pos[:, j]) / np.hypot(*(pos[:, i] - pos[:, j]))
+    nl = neighbors_of(pos, 1.5 * dx)
+    depth = _depth_layers(pos, nl, dx, surface.free_surface, surface.near)
+    assert depth[i] == 1
+    assert (depth[surface.near] >= 1).all() and (depth[surface.free_surface] == 0).all()
+
+
+@pytest.mark.parametrize("cls", [NIIPS, LNIIPS])
+def test_outer_loop_lowers_linf_and_says_why_it_stopped(cls):
+    """On a jittered interior patch every outer iteration lowers L_inf until the threshold
+    stops the loop; each call names exactly one reason."""
+    from shiftbench.implicit import STOP_REASONS
+    state, wall = static_problem(0.1)
+    shifter = cls(cap=0.0, max_outer=20, free_surface="literal")
+    shifter.setup(OscillatingDroplet(dx=DX), None)
+    res = shifter.shift(state, make_context(state, H, DX, DT, skin=0.5 * DX, wall=wall))
+    reasons = [r for r in STOP_REASONS if res.extra[f"stop_{r}"] == 1.0]
+    assert reasons == ["threshold"]
+    assert res.extra["linf_after"] < shifter.threshold < res.extra["linf_before"]
+    assert res.iterations >= 2 and 0 < res.extra["over_threshold_fraction"] < 1
+
+
+def test_the_cap_ends_the_loop():
+    """Algorithm 1's cap stops the loop; the increment that would cross it is clamped for the
+    particles concerned (cap_mode = particle, the default) or scaled as one (global)."""
+    for mode in ("particle", "global"):
+        state, wall = static_problem(0.25, n_side=20)
+        shifter = NIIPS(cap=0.05, cap_mode=mode)
+        shifter.setup(OscillatingDroplet(dx=DX), None)
+        res = shifter.shift(state, make_context(state, H, DX, DT, skin=0.5 * DX, wall=wall))
+        assert res.extra["stop_cap"] == 1.0
+        assert np.hypot(*res.displacement).max() == pytest.approx(0.05 * DX, rel=1e-9)
+    assert NIIPS().cap_mode == "particle"

@@ -117,7 +117,8 @@ def test_failing_plugin_fails_its_run_only(tmp_path):
                      "--shifter", "collapse", "--shifter", "delta_plus", "--dx", "0.05",
                      "--t-end", "0.05",
                      "--output", str(tmp_path / "r"), "--quiet")
-    assert out.returncode == 0, out.stderr
+    assert out.returncode == 1, out.stderr  # not every requested run completed: said, exit 1
+    assert "3 of 5 run(s) did not complete" in out.stderr.splitlines()[-1]
     sm = pd.read_parquet(tmp_path / "r" / "summary.parquet").set_index("shifter")
     assert sm.loc["no_shifting", "status"] == "completed"
     assert sm.loc["delta_plus", "status"] == "completed"
@@ -148,7 +149,7 @@ def test_report_of_runs_that_never_sampled(tmp_path):
     '''))
     out = shiftbench("run", "elliptical_drop", "--plugins-dir", str(tmp_path), "--shifter",
                      "no_setup", "--dx", "0.1", "--output", str(tmp_path / "r"))
-    assert out.returncode == 0, out.stderr
+    assert out.returncode == 1, out.stderr  # the run did not complete: said, exit 1
     assert "failed" in out.stdout and "no memory for you" in out.stdout
     rep = shiftbench("report", str(tmp_path / "r"))
     assert rep.returncode == 0, rep.stderr

@@ -52,17 +52,24 @@ def rogue(tmp_path):
 
 
 def test_plugins_cannot_end_the_invocation(tmp_path, rogue):
+    """No time limit on the runs that should complete: a verdict must not depend on how
+    busy the machine is (the hanging plugin gets its own short limit below)."""
     out = shiftbench("run", "oscillating_droplet", "--plugins-dir", rogue, "--shifter", "exits",
-                     "--shifter", "interrupts", "--shifter", "hangs", "--shifter", "no_shifting",
-                     "--dx", "0.1", "--t-end", "0.05", "--timeout", "3",
-                     "--output", str(tmp_path / "r"), "--quiet")
-    assert out.returncode == 0, out.stderr
+                     "--shifter", "interrupts", "--shifter", "no_shifting",
+                     "--dx", "0.1", "--t-end", "0.05", "--output", str(tmp_path / "r"), "--quiet")
+    assert out.returncode == 1, out.stderr  # not every requested run completed
+    assert "2 of 3 run(s) did not complete" in out.stderr.splitlines()[-1]
     sm = pd.read_parquet(tmp_path / "r" / "summary.parquet").set_index("shifter")
     assert sm.loc["exits", "status"] == "failed" and "SystemExit" in sm.loc["exits", "reason"]
     assert sm.loc["interrupts", "status"] == "failed"
     assert "KeyboardInterrupt" in sm.loc["interrupts", "reason"]
-    assert sm.loc["hangs", "status"] == "timeout" and "3 s" in sm.loc["hangs", "reason"]
     assert sm.loc["no_shifting", "status"] == "completed"
+    hung = shiftbench("run", "oscillating_droplet", "--plugins-dir", rogue, "--shifter", "hangs",
+                      "--dx", "0.1", "--t-end", "0.05", "--timeout", "3",
+                      "--output", str(tmp_path / "h"), "--quiet")
+    assert hung.returncode == 1, hung.stderr
+    sm = pd.read_parquet(tmp_path / "h" / "summary.parquet").set_index("shifter")
+    assert sm.loc["hangs", "status"] == "timeout" and "3 s" in sm.loc["hangs", "reason"]
     # the clash and the path-like name are refused, with a message at every command
     assert "plugin delta_plus" in out.stderr and "refused" in out.stderr
     listed = shiftbench("list", "shifters", "--plugins-dir", rogue)
@@ -108,7 +115,7 @@ def test_runs_that_cannot_succeed_are_refused(tmp_path, args, message):
 def test_run_without_a_step_is_not_completed(tmp_path):
     out = shiftbench("run", "oscillating_droplet", "--shifter", "no_shifting", "--dx", "0.1",
                      "--t-end", "1e-12", "--output", str(tmp_path), "--quiet")
-    assert out.returncode == 0, out.stderr
+    assert out.returncode == 1, out.stderr
     sm = pd.read_parquet(tmp_path / "summary.parquet")
     assert sm.status.item() == "failed" and "no time step" in sm.reason.item()
 
@@ -129,7 +136,7 @@ def test_wild_but_finite_state_is_diverged(tmp_path):
     out = shiftbench("run", "oscillating_droplet", "--plugins-dir", str(tmp_path), "--shifter",
                      "kick", "--dx", "0.1", "--t-end", "0.05", "--output", str(tmp_path / "r"),
                      "--quiet")
-    assert out.returncode == 0, out.stderr
+    assert out.returncode == 1, out.stderr
     sm = pd.read_parquet(tmp_path / "r" / "summary.parquet")
     assert sm.status.item() == "diverged" and "exceeds the case's bound 150 m/s" in sm.reason.item()
 

@@ -32,8 +32,9 @@ def test_builtin_table2_suite_plans_interleaved_runs(registry):
     spec = suite.load("table2", registry)
     runs, settings = suite.plan(spec, registry, "paper")
     assert settings["repeat"] == 3 and runs[0].case_params == {"dx": 0.01, "t_end": 20.0}
-    assert [r.shifter for r in runs[:4]] == ["no_shifting", "delta_plus", "niips", "lniips"]
-    assert [r.repeat for r in runs] == [0] * 4 + [1] * 4 + [2] * 4
+    assert [r.shifter for r in runs[:6]] == ["no_shifting", "delta_plus", "niips", "lniips",
+                                             "lniips", "lniips"]  # the paper's and two variants
+    assert [r.repeat for r in runs] == [0] * 6 + [1] * 6 + [2] * 6
     quick, settings = suite.plan(spec, registry, "quick")
     assert quick[0].case_params["dx"] == 0.05 and settings["repeat"] == 2
 
@@ -70,7 +71,8 @@ def test_suite_resumes_and_reports(tmp_path):
     assert sorted(sm.shifter) == ["delta_plus", "delta_plus", "no_shifting", "no_shifting"]
     again = shiftbench("suite", str(run_file), "--output", str(out), "--shifter", "no_shifting",
                        "--shifter", "lniips", "--no-report")
-    assert "2 run(s) done, 2 kept" in again.stdout, again.stdout
+    # the cell of each repetition lacks lniips: it is rerun whole, the baseline with it
+    assert "4 run(s) done, 0 kept" in again.stdout, again.stdout
     forced = shiftbench("suite", str(run_file), "--output", str(out), "--force", "--repeat", "1",
                         "--no-report")
     assert "2 run(s) done, 0 kept" in forced.stdout
@@ -159,7 +161,7 @@ def test_variants_of_one_method_side_by_side(tmp_path, registry):
     assert sm.label.tolist() == ["lniips[cg_rtol=1e-05]", "lniips[cg_rtol=1e-05,free_surface=band]",
                                  "lniips[cap=0.1,cg_rtol=1e-05,free_surface=literal]"]
     params = [json.loads(p)["shifter"] for p in sm.params]
-    assert [p["free_surface"] for p in params] == ["reference", "band", "literal"]
+    assert [p["free_surface"] for p in params] == ["literal", "band", "literal"]  # the paper's default
     acc = pd.read_csv(out / "report" / "accuracy.csv")
     assert acc.label.tolist() == sm.label.tolist()
     rel = pd.read_csv(out / "report" / "relative_cpu.csv")
@@ -205,7 +207,9 @@ def test_suite_file_not_utf8_and_absurd_sweeps(tmp_path, registry):
     dxs = ", ".join(f"{0.05 - 1e-5 * k:.5f}" for k in range(501))
     path.write_text(f'case = "oscillating_droplet"\nshifters = ["no_shifting"]\n'
                     f'[params]\ncase = {{ dx = [{dxs}] }}\n')
-    runs, _ = suite.plan(suite.load(str(path), registry), registry)
+    with pytest.raises(ParameterError, match="the suite has 501 runs .*--allow-many"):
+        suite.plan(suite.load(str(path), registry), registry)  # before any spec is built
+    runs, _ = suite.plan(suite.load(str(path), registry), registry, allow_many=True)
     with pytest.raises(ParameterError, match="the suite has 501 runs .*--allow-many"):
         suite.check_size(runs, allow_many=False)
     suite.check_size(runs, allow_many=True)

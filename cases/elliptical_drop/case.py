@@ -48,8 +48,9 @@ class EllipticalDrop(Case):
         "dx": Parameter(0.025, "m", "initial particle spacing", low=0.0, low_open=True),
         "t_end": Parameter(0.0076, "s", "end time", low=0.0, low_open=True),
         "R": Parameter(1.0, "m", "initial radius", low=0.0, low_open=True),
+        # bounds that keep the exact solution's ODE and the time scale 1/A0 finite
         "A0": Parameter(100.0, "1/s", "initial strain rate (u = -A0 x, v = A0 y)",
-                        low=0.0, low_open=True),
+                        low=1e-6, high=1e6),
         "h_over_dx": Parameter(1.5, "-", "smoothing length over spacing", low=1.0, high=3.0),
         "c0": Parameter(1400.0, "m/s", "artificial speed of sound", low=0.0, low_open=True),
         "rho0": Parameter(1.0, "kg/m^3", "reference density", low=0.0, low_open=True),

@@ -24,6 +24,8 @@ from shiftbench.geometry import ellipse_axes, ellipse_outline, lattice_disk
 
 #: the paper's instants: tU/R = 15.687 (3.25 periods) and the end time 20 s
 T_PAPER, T_END = 15.687, 20.0
+#: the NIIPS paper's Fig. 6: fewer than 7 % of the particles enter L-NIIPS's linear system
+PAPER_SYSTEM_SHARE = 0.07
 PAPER = "NIIPS conference paper: Table II (relative CPU), text (axis errors, dissipation, flagged share)"
 
 
@@ -52,8 +54,11 @@ class OscillatingDroplet(Case):
         "dx": Parameter(0.01, "m", "initial particle spacing", low=0.0, low_open=True),
         "t_end": Parameter(20.0, "s", "end time", low=0.0, low_open=True),
         "R": Parameter(1.0, "m", "initial radius", low=0.0, low_open=True),
-        "A0": Parameter(1.0, "1/s", "initial strain rate sigma_0 (u = A0 x, v = -A0 y)"),
-        "Omega": Parameter(1.0, "1/s", "body-force parameter, f = -Omega^2 x", low=0.0),
+        # bounds far beyond any weakly compressible run, short of float overflow
+        "A0": Parameter(1.0, "1/s", "initial strain rate sigma_0 (u = A0 x, v = -A0 y)",
+                        low=-1e6, high=1e6),
+        "Omega": Parameter(1.0, "1/s", "body-force parameter, f = -Omega^2 x", low=0.0,
+                           high=1e6),
         "h_over_dx": Parameter(1.5, "-", "smoothing length over spacing", low=1.0, high=3.0),
         "c0": Parameter(15.0, "m/s", "artificial speed of sound", low=0.0, low_open=True),
         "rho0": Parameter(1000.0, "kg/m^3", "reference density", low=0.0, low_open=True),
@@ -209,9 +214,10 @@ class OscillatingDroplet(Case):
     @classmethod
     def report_figures(cls, report) -> list[str]:
         """The paper's Figs. 3-4: particles at tU/R = 15.687 with two zooms (tip of the major
-        axis, flank of the minor axis), one row per method, per dx."""
-        from shiftbench_cases.oscillating_droplet.figures import zoom_figures
-        return zoom_figures(report, T_PAPER)
+        axis, flank of the minor axis), one row per method, per dx; and its Fig. 6: the share
+        of particles in the linear system over the run."""
+        from shiftbench_cases.oscillating_droplet.figures import system_share_figures, zoom_figures
+        return zoom_figures(report, T_PAPER) + system_share_figures(report, PAPER_SYSTEM_SHARE)
 
 
 @hookimpl

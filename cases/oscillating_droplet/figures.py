@@ -1,4 +1,5 @@
-"""The droplet's own report figure: the NIIPS paper's Figs. 3-4 (particles near the surface)."""
+"""The droplet's own report figures: the NIIPS paper's Figs. 3-4 (particles near the surface)
+and Fig. 6 (the share of particles in the linear system)."""
 from __future__ import annotations
 
 
@@ -50,4 +51,40 @@ def zoom_figures(report, t: float) -> list[str]:
         fig.suptitle(f"Droplet surface at tU/R = {t:g}, dx = {dx:g} m (NIIPS paper Figs. 3-4)",
                      fontsize=10)
         names.append(report.save(fig, f"droplet_surface_zoom_t{t:g}_dx{dx:g}"))
+    return names
+
+
+def system_share_figures(report, paper_share: float) -> list[str]:
+    """The NIIPS paper's Fig. 6: per dx, the share of particles in the linear system over the
+    run (mean over the steps of each sample interval, and the largest step's), the share of
+    Algorithm 1's triggers (h|grad C| above the threshold), and the paper's bound. Only for
+    methods that report them (shift_system_fraction_*); returns the names saved."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ts = report.ts
+    if "shift_system_fraction_mean" not in ts:
+        return []
+    names = []
+    for dx, g in ts[ts["shift_system_fraction_mean"].notna()].groupby("dx", sort=True):
+        fig, ax = plt.subplots(figsize=(7.4, 5.0), layout="constrained")
+        for k, (label, runs) in enumerate(g.groupby("label", sort=False)):
+            run = runs[runs["repeat"] == runs["repeat"].min()].sort_values("t").iloc[1:]
+            color = f"C{k}"
+            ax.plot(run["t"], 100 * run["shift_system_fraction_mean"], color=color, lw=1.2,
+                    label=f"{label}: in the system (step mean)")
+            ax.plot(run["t"], 100 * run["shift_system_fraction_max"], color=color, lw=0.5,
+                    alpha=0.6, label=f"{label}: largest step")
+            if "shift_over_threshold_fraction_mean" in run:
+                ax.plot(run["t"], 100 * run["shift_over_threshold_fraction_mean"], color=color,
+                        lw=1.0, ls="--", label=f"{label}: over the threshold")
+        ax.axhline(100 * paper_share, color="k", lw=0.8, ls=":",
+                   label=f"paper: < {100 * paper_share:g} % (Fig. 6)")
+        ax.set(xlabel="t [s]", ylabel="share of the particles [%]", ylim=(0, None),
+               title=f"Particles in the linear system per step, dx = {dx:g} m "
+                     "(NIIPS paper Fig. 6)")
+        ax.title.set_fontsize(10)
+        fig.legend(loc="outside lower center", fontsize=7, ncol=2, frameon=False)
+        names.append(report.save(fig, f"droplet_system_share_dx{dx:g}"))
     return names

@@ -474,9 +474,14 @@ class WCSPH(Solver):
     def time_step(self) -> float:
         """dt = min(cfl h / c0, viscous_cfl h^2 / nu) [s], nu the modelled viscosity (the
         second binds only for strongly viscous runs, e.g. Taylor-Green at L/dx = 200)."""
-        dt = self.cfl * self.h / self.c0
-        nu = self._model["nu"]
-        return min(dt, self.viscous_cfl * self.h ** 2 / nu) if nu > 0 else dt
+        return self._time_step(self.h, self.c0, self._model["nu"])
+
+    def planned_time_step(self, case) -> float:
+        return self._time_step(case.h, case.c0, self.viscosity_model(case)["nu"])
+
+    def _time_step(self, h: float, c0: float, nu: float) -> float:
+        dt = self.cfl * h / c0
+        return min(dt, self.viscous_cfl * h ** 2 / nu) if nu > 0 else dt
 
     def rhs_evaluations(self) -> int:
         return 4

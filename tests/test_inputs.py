@@ -1,0 +1,105 @@
+"""Inputs a hostile or careless user gives: one configuration is one run id, values keep their
+type, sizes are refused before work (issue: results never lost, never mislabelled)."""
+import subprocess
+import sys
+
+import pytest
+
+from shiftbench.runner import RunSpec, canonical, parse_variant, unique
+from shiftbench.suite import load, plan
+
+
+def shiftbench(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "shiftbench", *args], capture_output=True,
+                          text=True, timeout=300, cwd=cwd)
+
+
+def spec(params, **kw):
+    return RunSpec("oscillating_droplet", "lniips", shifter_params=params,
+                   case_params={"dx": 0.1, "t_end": 0.01}, **kw)
+
+
+def test_one_configuration_is_one_run_id(registry):
+    a, b = canonical(registry, spec({"cap": "0.1"})), canonical(registry, spec({"cap": "0.10"}))
+    assert a.run_id(0.1) == b.run_id(0.1)
+    plain, empty = (canonical(registry, spec(parse_variant(v)[1])) for v in ("lniips", "lniips[]"))
+    assert len(unique([plain, empty, a, b], registry)) == 2
+
+
+def test_a_key_given_twice_is_an_error():
+    out = shiftbench("run", "oscillating_droplet", "--shifter", "lniips[cap=0.1,cap=0.2]")
+    assert out.returncode == 2 and "gives 'cap' twice" in out.stderr
+
+
+def test_a_swept_value_given_twice_runs_once(tmp_path, registry):
+    path = tmp_path / "s.toml"
+    path.write_text('name = "s"\ncase = "oscillating_droplet"\nshifters = ["no_shifting"]\n'
+                    '[params.case]\ndx = [0.1, 0.1]\nt_end = 0.01\n')
+    specs, _ = plan(load(str(path), registry), registry)
+    assert len(specs) == 1
+
+
+@pytest.mark.parametrize("line,message", [
+    ("[params.case]\nt_end = true", "parameter 'oscillating_droplet.t_end' expects float, got True"),
+    ("[params.lniips]\nrebuild = 0.5", "parameter 'lniips.rebuild' expects bool, got 0.5"),
+    ("[params.lniips]\ncg_maxiter = true", "parameter 'lniips.cg_maxiter' expects int, got True"),
+])
+def test_toml_values_keep_their_type(tmp_path, registry, line, message):
+    path = tmp_path / "s.toml"
+    path.write_text('name = "s"\ncase = "oscillating_droplet"\nshifters = ["lniips"]\n' + line + "\n")
+    out = shiftbench("suite", "--config", str(path), "--output", str(tmp_path / "out"))
+    assert out.returncode == 2, out.stderr
+    assert message in out.stderr and len(out.stderr.strip().splitlines()) == 1
+
+
+def test_absurd_repetitions_are_refused_at_once(tmp_path):
+    out = shiftbench("run", "oscillating_droplet", "--shifter", "no_shifting", "--repeat",
+                     "100000000", "--output", str(tmp_path / "o"))
+    assert out.returncode == 2 and "more than 500 runs" in out.stderr
+    path = tmp_path / "s.toml"
+    path.write_text('name = "s"\ncase = "oscillating_droplet"\nshifters = ["no_shifting"]\n')
+    out = shiftbench("suite", "--config", str(path), "--repeat", "10000000")
+    assert out.returncode == 2 and "10000000 runs (more than 500)" in out.stderr
+
+
+@pytest.mark.parametrize("where,message", [("dir", "is a folder"), ("/dev/null", "not a regular file")])
+def test_a_config_that_is_no_file(tmp_path, where, message):
+    target = str(tmp_path) if where == "dir" else where
+    out = shiftbench("suite", "--config", target)
+    assert out.returncode == 2 and message in out.stderr
+
+
+@pytest.mark.parametrize("args,message", [
+    (["run", "oscillating_droplet", "--shifter", "no_shifting", "--output", ""],
+     "--output must name a folder"),
+    (["suite", "table2", "--jobs", "2", "--timeout", "-5"], "--timeout must be a number of seconds > 0"),
+    (["suite", "table2", "--jobs", "64"], "--jobs 64 exceeds the"),
+    (["run", "oscillating_droplet", "--shifter", "no_shifting", "--param", "case.Omega=1e200"],
+     "must be <= 1e+06"),
+    (["run", "elliptical_drop", "--shifter", "no_shifting", "--param", "case.A0=1e-300"],
+     "must be >= 1e-06"),
+    (["run", "moving_square", "--shifter", "no_shifting", "--param", "case.Re=1e-300"],
+     "days of computing"),
+    (["run", "oscillating_droplet", "--shifter", "no_shifting", "--param", "solver.cfl=1e-300"],
+     "days of computing"),
+    (["run", "oscillating_droplet", "--shifter", "no_shifting", "--timeout", "1e300"],
+     "and at most 3.2e+07 (a year)"),
+])
+def test_bad_run_settings_are_refused_before_work(tmp_path, args, message):
+    out = shiftbench(*args, cwd=tmp_path)
+    assert out.returncode == 2 and message in out.stderr, out.stderr
+    assert not any(tmp_path.iterdir())  # nothing written
+
+
+def test_timeout_zero_leaves_no_folder(tmp_path):
+    out = shiftbench("run", "oscillating_droplet", "--shifter", "no_shifting", "--timeout", "0",
+                     "--output", str(tmp_path / "o"))
+    assert out.returncode == 2 and not (tmp_path / "o").exists()
+
+
+def test_more_workers_than_cores_count_as_busy():
+    from shiftbench import machine
+    state = {"load": 9.75, "governor": "x", "affinity": 2}
+    assert machine.hygiene(state, state, 64)["machine_busy"]
+    quiet = {**state, "load": 1.2}
+    assert not machine.hygiene(quiet, quiet, 2)["machine_busy"]
