@@ -109,7 +109,9 @@ def test_a_killed_worker_fails_its_cell_and_the_next_call_runs_it(two_cells, tmp
     deadline = time.time() + 300
     while not _workers(proc.pid) and time.time() < deadline:
         time.sleep(0.1)
-    time.sleep(2.0)  # mid-run
+    # mid-cell: once a shard holds its first run (a fixed sleep was late on a fast machine)
+    while not list((out / results.SHARDS).glob("*/summary.parquet")) and time.time() < deadline:
+        time.sleep(0.05)
     victim = _workers(proc.pid)[0]
     os.kill(victim, signal.SIGKILL)
     _, err = proc.communicate(timeout=600)

@@ -283,3 +283,25 @@ def test_a_plugin_that_ends_the_process_fails_its_run(tmp_path):
     assert (sm.loc[["no_shifting", "delta_plus"], "status"] == "completed").all()
     check = shiftbench("check-plugin", "quits", "--plugins-dir", str(plugins))
     assert check.returncode == 1 and "os._exit(0)" in check.stdout
+
+
+def test_a_damaged_shard_is_found_before_any_work(tmp_path, ok):
+    out = tmp_path / "X"
+    (out / results.SHARDS / "zzz").mkdir(parents=True)
+    (out / results.SHARDS / "zzz" / results.SUMMARY).write_bytes(b"garbage")
+    done = shiftbench("suite", "--config", str(ok), "--output", str(out), "--jobs", "2",
+                      "--no-report", "--quiet")
+    one_line_error(done, "is damaged")
+    assert not (out / results.SUMMARY).exists()  # no run started
+
+
+def test_an_unregistered_case_gets_no_figures_of_another_cases_columns(tmp_path):
+    out = tmp_path / "two"
+    for case, t_end in (("oscillating_droplet", "0.01"), ("elliptical_drop", "0.001")):
+        assert shiftbench("run", case, "--shifter", "no_shifting", "--dx", "0.1", "--t-end",
+                          t_end, "--output", str(out), "--quiet").returncode == 0
+    rep = shiftbench("report", str(out), "--block", "elliptical_drop")
+    assert rep.returncode == 0 and "'elliptical_drop' is not registered here" in rep.stderr
+    drawn = {p.name for p in (out / "report" / "elliptical_drop").glob("timeseries_*.png")}
+    assert "timeseries_axis_error_minor.png" in drawn  # its own columns, drawn plainly
+    assert not drawn & {"timeseries_a_sph.png", "timeseries_axis_error_a.png"}  # the droplet's
