@@ -478,7 +478,7 @@ def canonical(registry, spec: RunSpec) -> RunSpec:
 
 
 def unique(specs: list[RunSpec], registry) -> list[RunSpec]:
-    """specs without repeats of one run id (``lniips`` and ``lniips[]``, ``dx = [0.1, 0.1]``),
+    """specs without repeats of one run id (``name`` and ``name[]``, a swept ``dx = [0.1, 0.1]``),
     in their order."""
     seen: dict[str, RunSpec] = {}
     for spec in specs:
