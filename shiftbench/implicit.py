@@ -1,5 +1,5 @@
-"""Implicit iterative particle shifting: the core shared by ``niips``, ``lniips`` and
-``ips_diagonal`` (docs/equations.md §6).
+"""Implicit iterative particle shifting: the core the implicit shifting plugins share (global,
+localized and diagonal; docs/equations.md §6).
 
 Each outer iteration drives grad C towards zero on an active set A by solving
 
