@@ -135,3 +135,86 @@ def test_viscous_term_on_the_lattice(registry, term, factor):
         assert abs(ratio - 1.0) < 0.03, ratio
     else:
         assert ratio == pytest.approx(factor, abs=0.005)
+
+
+
+def _transport_rates(registry, fields):
+    """The rate pass on the Taylor-Green lattice (L/dx = 50, no viscosity, no density
+    diffusion, rho = rho0) with the velocity u and correction du that ``fields(pos, k)``
+    gives: (rates without du, rates with du, du, pos)."""
+    from shiftbench.sph import wcsph
+    case, solver, _ = build_components(registry, RunSpec(
+        "taylor_green", "no_shifting", case_params={"dx": 0.02, "Re": 1e12},
+        solver_params={"transport": "adami", "delta": 0.0}))
+    state = case.build(solver.equation_of_state(case))
+    solver.setup(case, state)
+    data = state.data.copy()
+    data[2:4], du = fields(state.pos, 2.0 * np.pi / case.L)
+    data[4] = case.rho0
+    nl = solver.nlist.update(data[0:2], None)
+    n = state.n
+    p, vol, grho = np.empty(n), np.empty(n), np.zeros((2, n))
+    wcsph._pressure_and_volume(data, state.mass, case.c0, case.rho0, False, -np.inf, p, vol)
+    rates = []
+    for correction in (None, du):
+        rates.append(np.empty_like(data))
+        wcsph._rates(data, vol, nl.ptr, nl.idx, nl.period, None, None, False, case.h, case.c0,
+                     case.rho0, 0.0, 0.0, False, 0.0, p, grho, correction, rates[-1])
+    return rates[0], rates[1], du, state.pos
+
+
+def test_transport_velocity_terms_on_the_lattice(registry):
+    """wcsph.transport = adami: the particles move with u + du, and the momentum equation
+    gains div(u du) (Adami et al. 2013, Eq. 10). A shear u = (sin ky, 0) carried across by
+    du = (0, c): du/dt gains c k cos ky = (du . grad) u and the density rate nothing (div du
+    = 0). A uniform u = (U, 0) with du = (e sin kx, 0): the density rate gains -rho e k cos kx
+    (the particles' volumes follow u + du) and du/dt gains U e k cos kx (the u div du part,
+    kept by Adami's form). Within 3 % of the continuum values (L/dx = 50)."""
+    def near(got, want):
+        return np.abs(got - want).max() < 0.03 * np.abs(want).max()
+
+    def shear(pos, k):
+        zero = np.zeros(pos.shape[1])
+        return np.stack([np.sin(k * pos[1]), zero]), np.stack([zero, zero + 0.3])
+    plain, moved, du, pos = _transport_rates(registry, shear)
+    k = 2.0 * np.pi
+    assert np.array_equal(moved[0:2], plain[0:2] + du)
+    assert near(moved[2] - plain[2], 0.3 * k * np.cos(k * pos[1]))
+    assert np.abs(moved[3:5] - plain[3:5]).max() < 1e-9
+
+    def stretch(pos, k):
+        zero = np.zeros(pos.shape[1])
+        return np.stack([zero + 2.0, zero]), np.stack([0.1 * np.sin(k * pos[0]), zero])
+    plain, moved, du, pos = _transport_rates(registry, stretch)
+    assert near(moved[4] - plain[4], -1.0 * 0.1 * k * np.cos(k * pos[0]))  # rho0 = 1
+    assert near(moved[2] - plain[2], 2.0 * 0.1 * k * np.cos(k * pos[0]))
+    assert np.abs(moved[3] - plain[3]).max() < 1e-9
+
+
+def test_transport_correction_pushes_towards_the_lattice(registry):
+    """The background-pressure push of wcsph.transport = adami is zero on the lattice and
+    points a displaced particle back to its site; it needs a fully periodic case."""
+    from shiftbench.sph import wcsph
+    case, solver, _ = build_components(registry, RunSpec(
+        "taylor_green", "no_shifting", case_params={"dx": 0.05},
+        solver_params={"transport": "adami"}))
+    state = case.build(solver.equation_of_state(case))
+    solver.setup(case, state)
+    n = state.n
+    du = np.empty((2, n))
+
+    def push():
+        nl = solver.nlist.rebuild(state.pos)
+        vol = state.mass / state.data[4]
+        wcsph._transport_correction(state.data, vol, state.mass, nl.ptr, nl.idx, nl.period,
+                                    case.h, case.rho0 * case.c0 ** 2 * case.h / (8 * case.c0), du)
+        return du
+    assert np.abs(push()).max() < 1e-9 * case.c0
+    state.data[0, 7] += 0.1 * case.dx
+    state.data[1, 7] -= 0.05 * case.dx
+    d = push()[:, 7]
+    assert d[0] < 0 and d[1] > 0 and np.hypot(*d) > 1e-3 * case.c0
+    bad = shiftbench("run", "oscillating_droplet", "--shifter", "no_shifting", "--dx", "0.1",
+                     "--param", "solver.transport=adami")
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1, bad.stderr
+    assert "needs a case periodic in x and y" in bad.stderr

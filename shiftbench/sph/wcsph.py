@@ -174,6 +174,32 @@ def _density_gradient(data, vol, ptr, idx, period, h, grho):
         grho[1, i] = lxy * gx + lyy * gy
 
 
+@njit(cache=True, parallel=True, fastmath=FAST, error_model="numpy")
+def _transport_correction(data, vol, mass, ptr, idx, period, h, scale, du):
+    """The transport-velocity correction of Adami, Hu & Adams (JCP 241, 2013, Eq. 13),
+
+        du_i = -scale / m_i sum_j (V_i^2 + V_j^2) grad_i W_ij   [m/s],
+
+    scale = p_b dt_A / 2 [Pa s] with the background pressure p_b and Adami's step
+    dt_A = h / (4 c0), so that du does not depend on this solver's own step
+    (docs/equations.md §4.4). Zero on a perfect lattice; it pushes particles towards one."""
+    x, y = data[0], data[1]
+    px, py, ipx, ipy = kernels.period_terms(period)
+    for i in prange(x.shape[0]):
+        xi, yi, vi2 = x[i], y[i], vol[i] * vol[i]
+        sx = 0.0
+        sy = 0.0
+        for k in range(ptr[i], ptr[i + 1]):
+            j = idx[k]
+            rx = kernels.min_image(xi - x[j], px, ipx)
+            ry = kernels.min_image(yi - y[j], py, ipy)
+            g = (vi2 + vol[j] * vol[j]) * kernels.dw_over_r(math.sqrt(rx * rx + ry * ry), h)
+            sx += g * rx
+            sy += g * ry
+        du[0, i] = -scale * sx / mass[i]
+        du[1, i] = -scale * sy / mass[i]
+
+
 def _wall_rates(walls, fields, i, xi, yi, ui, vi, rhoi, pi, px, py, ipx, ipy, h, visc, eta2,
                 morris_nu, approaching_only, viscous):
     """The wall neighbours' share of fluid particle i's velocity divergence and pressure and
@@ -225,8 +251,13 @@ def _wall_rates_typed(walls, fields, i, xi, yi, ui, vi, rhoi, pi, px, py, ipx, i
 
 @njit(cache=True, parallel=True, fastmath=FAST, error_model="numpy")
 def _rates(data, vol, ptr, idx, period, walls, wall_fields, wall_viscous, h, c0, rho0, alpha,
-           delta, approaching_only, morris_nu, p, grho, out):
+           delta, approaching_only, morris_nu, p, grho, du, out):
     """Time derivatives of (x, y, u, v, rho) without the body force, into out (5, N).
+
+    ``du`` (2, N) [m/s], or None: the transport-velocity correction of
+    :func:`_transport_correction`. Particles then move with u + du, the continuity equation
+    follows them (div of u + du) and the momentum equation gains div(rho u du) / rho
+    (Adami, Hu & Adams, JCP 241, 2013, Eq. 10; docs/equations.md §4.4). None compiles none of it.
 
     ``morris_nu`` > 0 replaces the alpha term by the laminar viscosity of Morris, Fox & Zhu
     (JCP 136, 1997) with kinematic viscosity nu [m^2/s] (docs/equations.md §4.1).
@@ -258,6 +289,12 @@ def _rates(data, vol, ptr, idx, period, walls, wall_fields, wall_viscous, h, c0,
             uji = u[j] - u[i]
             vji = v[j] - v[i]
             div += f * (uji * rx + vji * ry)
+            if du is not None:  # A = rho u du: (1/rho_i) sum_j V_j (A_i + A_j) . grad_i W_ij
+                div += f * ((du[0, j] - du[0, i]) * rx + (du[1, j] - du[1, i]) * ry)
+                ai = rho[i] * (du[0, i] * rx + du[1, i] * ry)
+                aj = rho[j] * (du[0, j] * rx + du[1, j] * ry)
+                ax += f * (ai * u[i] + aj * u[j])
+                ay += f * (ai * v[i] + aj * v[j])
             # psi_ij = 2 (rho_j - rho_i) (x_j - x_i) / r^2 - (<grad rho>_i + <grad rho>_j)
             drho_ji = 2.0 * (rho[j] - rho[i]) * inv_r2
             psix = -drho_ji * rx - (grho[0, i] + grho[0, j])
@@ -284,6 +321,9 @@ def _rates(data, vol, ptr, idx, period, walls, wall_fields, wall_viscous, h, c0,
         ay += way
         out[0, i] = u[i]
         out[1, i] = v[i]
+        if du is not None:
+            out[0, i] += du[0, i]
+            out[1, i] += du[1, i]
         out[2, i] = ax / rho[i]
         out[3, i] = ay / rho[i]
         out[4, i] = -rho[i] * div + diff * dif
@@ -388,6 +428,14 @@ class WCSPH(Solver):
                                  "velocity into the wall removed (mirror), or left there "
                                  "(none, the boundary condition alone); docs/equations.md §9.6",
                                  choices=("mirror", "none")),
+        "transport": Parameter("none", "-", "particle advection: with the fluid velocity "
+                               "(none, delta-SPH as published), or with the transport velocity "
+                               "of Adami et al. 2013 (adami: a background-pressure push and its "
+                               "div(rho u du) term; fully periodic cases only); "
+                               "docs/equations.md §4.4", choices=("none", "adami")),
+        "background_pressure": Parameter(1.0, "rho0 c0^2", "background pressure p_b of "
+                                         "transport = adami (Adami et al. 2013: p_b = rho0 c0^2)",
+                                         low=0.0, low_open=True),
     }
 
     def equation_of_state(self, case) -> EquationOfState:
@@ -412,6 +460,11 @@ class WCSPH(Solver):
         if term == "morris" and not case.nu:
             raise ParameterError(f"wcsph.viscosity=morris needs a case with a kinematic viscosity "
                                  f"nu; {case.name} has none (use delta_sph or monaghan)")
+        box = case.periodic_box()
+        if self.transport != "none" and not (box and box[2] > 0 and box[3] > 0):
+            raise ParameterError(f"wcsph.transport={self.transport} needs a case periodic in x and "
+                                 f"y (no walls, no free surface, e.g. taylor_green); {case.name} "
+                                 "is not (use transport=none)")
         try:
             self._neighbor_list(case)
         except ValueError as exc:
@@ -447,6 +500,9 @@ class WCSPH(Solver):
         out = dict(getattr(self, "_model", {}))
         if hasattr(self, "_eos"):
             out["negative_pressure"] = "clip" if self._eos.clip else "keep"
+        if self.transport != "none":
+            out["transport"] = self.transport
+            out["background_pressure_Pa"] = self._p_background
         if getattr(self, "walls", None) is not None:
             out["wall_slip"] = self._slip
             out["wall_pressure"] = self.wall_pressure
@@ -473,6 +529,10 @@ class WCSPH(Solver):
         #: wall seconds per phase, summed over the run (the runner puts them in the summary)
         self.timings = {"neighbor_search": 0.0, "density_gradient_pass": 0.0, "rate_pass": 0.0}
         self._grho = np.empty((2, n))
+        self._p_background = self.background_pressure * case.rho0 * case.c0 ** 2
+        self._du = np.zeros((2, n)) if self.transport == "adami" else None
+        if self._du is not None:
+            self.timings["transport_pass"] = 0.0
         self._reuse_gradient = False  # True in stages 2-4 with density_gradient = first_stage
         self.t = 0.0
         self.walls = state.walls
@@ -595,6 +655,10 @@ class WCSPH(Solver):
         if not self._reuse_gradient:  # density_gradient = first_stage skips stages 2-4
             _density_gradient(data, self._vol, nl.ptr, nl.idx, nl.period, self.h, self._grho)
         t2 = perf_counter()
+        if self._du is not None:
+            _transport_correction(data, self._vol, mass, nl.ptr, nl.idx, nl.period, self.h,
+                                  self._p_background * self.h / (8.0 * self.c0), self._du)
+        t25 = perf_counter()
         if w is not None:
             _wall_extrapolation(data, self._p, nl.period, w.pos[0], w.pos[1], nl.fluid_ptr,
                                 nl.fluid_idx, self._g_wall[0], self._g_wall[1], w.vel,
@@ -606,14 +670,16 @@ class WCSPH(Solver):
         t3 = perf_counter()
         _rates(data, self._vol, nl.ptr, nl.idx, nl.period, nl.wall_terms, wall,
                self._slip == "no_slip", self.h, self.c0, self.rho0, self._alpha, self.delta,
-               self._monaghan, self._morris_nu, self._p, self._grho, out)
+               self._monaghan, self._morris_nu, self._p, self._grho, self._du, out)
         self.case.add_body_force(data[0:2], out[2:4])
         t4 = perf_counter()
         tm = self.timings
         tm["neighbor_search"] += t1 - t0
         tm["density_gradient_pass"] += t2 - t1
+        if self._du is not None:
+            tm["transport_pass"] += t25 - t2
         if w is not None:
-            tm["wall_extrapolation"] += t3 - t2
+            tm["wall_extrapolation"] += t3 - t25
         tm["rate_pass"] += t4 - t3
         return out
 
@@ -664,8 +730,8 @@ def _rates_check():
     got, expected = python_reference(_density_gradient, [data, vol, nl.ptr, nl.idx, None, h, grho],
                                      (6,))
     rates = python_reference(_rates, [data, vol, nl.ptr, nl.idx, None, None, None, False, h, 20.0,
-                                      1000.0, 0.02, 0.1, True, 0.0, p, expected[0],
-                                      np.empty((5, n))], (17,))
+                                      1000.0, 0.02, 0.1, True, 0.0, p, expected[0], None,
+                                      np.empty((5, n))], (18,))
     return got + rates[0], expected + rates[1]
 
 
