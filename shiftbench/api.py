@@ -403,6 +403,11 @@ class Case(Component):
     #: all pairs: the artificial viscosity, default) or "morris" (a laminar Laplacian, for a
     #: physical viscosity); `wcsph.viscosity` overrides it
     viscous_term: ClassVar[str] = "delta_sph"
+    #: the pressure force (docs/equations.md §4.5): "sum" ((p_i + p_j) grad W, delta-SPH,
+    #: default) or "local_mean" (the neighbours' mean pressure taken off first, Basa et al.
+    #: 2009: no zeroth-order error where the particles are disordered, momentum not exactly
+    #: conserved); `wcsph.pressure_force` overrides it
+    pressure_force: ClassVar[str] = "sum"
     #: the wall condition of the viscous term (docs/equations.md §9): "no_slip" or "free_slip"
     wall_slip: ClassVar[str] = "no_slip"
     #: negative pressures in the momentum equation (docs/equations.md §4.2): "keep" (default)

@@ -52,15 +52,25 @@ def test_periodic_lattice_is_uniform_and_has_no_surface():
     assert info.lam.min() > 0.99 and not info.free_surface.any()
 
 
-def test_taylor_green_step_conserves_momentum_and_stays_in_the_box(registry):
+@pytest.mark.parametrize("force", ["sum", "local_mean"])
+def test_taylor_green_step_conserves_momentum_and_stays_in_the_box(registry, force):
+    """The sum form of the pressure force conserves momentum to round-off across the
+    periodic seam; local_mean (the case's default, Basa et al. 2009) does not: its drift
+    over 40 steps of a 0.2 dx-perturbed lattice stays below 0.2 % of sum m |u|."""
     sim = Simulation(*build_components(registry, RunSpec(
-        "taylor_green", "delta_plus", case_params={"dx": 0.05, "perturb": 0.2})))
+        "taylor_green", "delta_plus", case_params={"dx": 0.05, "perturb": 0.2},
+        solver_params={"pressure_force": force})))
     m = sim.state.mass
     p0 = np.array([np.dot(m, sim.state.data[2]), np.dot(m, sim.state.data[3])])
+    scale = np.dot(m, np.hypot(sim.state.data[2], sim.state.data[3]))
     for _ in range(40):
         sim.advance(sim.dt)
     p1 = np.array([np.dot(m, sim.state.data[2]), np.dot(m, sim.state.data[3])])
-    assert np.abs(p1 - p0).max() < 1e-12 * m.sum()
+    drift = np.abs(p1 - p0).max()
+    if force == "sum":
+        assert drift < 1e-12 * m.sum()
+    else:
+        assert 1e-9 * scale < drift < 2e-3 * scale, drift / scale
     pos = sim.state.pos
     assert pos.min() >= 0.0 and pos.max() < 1.0
     assert sim.max_shift > 0  # delta_plus works across the seam
@@ -158,8 +168,9 @@ def _transport_rates(registry, fields):
     rates = []
     for correction in (None, du):
         rates.append(np.empty_like(data))
-        wcsph._rates(data, vol, nl.ptr, nl.idx, nl.period, None, None, False, case.h, case.c0,
-                     case.rho0, 0.0, 0.0, False, 0.0, p, grho, correction, rates[-1])
+        model = (case.h, case.c0, case.rho0, 0.0, 0.0, False, 0.0, False)
+        wcsph._rates(data, vol, nl.ptr, nl.idx, nl.period, None, None, model, p, grho,
+                     correction, None, rates[-1])
     return rates[0], rates[1], du, state.pos
 
 

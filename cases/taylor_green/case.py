@@ -45,6 +45,9 @@ class TaylorGreen(Case):
     sample_instants = (startup_end, 1.0)
     #: nu is physical here: a Laplacian that holds on the lattice (README, "Viscous term")
     viscous_term = "morris"
+    #: the sum form's error on the disordered lattice was most of the start-up loss
+    #: (README, "Pressure force")
+    pressure_force = "local_mean"
     default_suite = "taylor_green"
     metrics = (
         Metric("max_speed", "m/s", "max |u| over the particles", "max_speed_exact", "max speed",
@@ -72,13 +75,15 @@ class TaylorGreen(Case):
                lower_is_better=None),
         Metric("pressure_error_l1", "-", "mean |(p - <p>) - (p_exact - <p_exact>)| / "
                "(rho0 U^2 e^{2bt} / 2)", group="pressure error", relative=True),
+        Metric("net_momentum", "-", "|sum m u| / (sum m U e^{bt}): momentum the solver did not "
+               "conserve (exact: 0; round-off with pressure_force = sum)", relative=True),
         Metric("nn_distance_spread", "-", "std / mean of the nearest-neighbour distances "
                "(0 on the lattice)", group="particle disorder (nearest neighbours)"),
     )
     readings = (
         Reading("decay_rate_error"), Reading("decay_rate_after_startup_error"),
         Reading("startup_loss"), Reading("velocity_error_l1"), Reading("velocity_error_linf"),
-        Reading("kinetic_energy_ratio"), Reading("pressure_error_l1"),
+        Reading("kinetic_energy_ratio"), Reading("pressure_error_l1"), Reading("net_momentum"),
         Reading("linf_h_gradc"), Reading("mean_h_gradc_interior"), Reading("nn_distance_spread"),
     )
     summary = ("velocity_error_l1", "startup_loss", "decay_rate_after_startup_error")
@@ -193,6 +198,8 @@ class TaylorGreen(Case):
             "velocity_error_l1": float(err.mean()), "velocity_error_linf": float(err.max()),
             "kinetic_energy": ek, "kinetic_energy_exact": ek_exact,
             "kinetic_energy_ratio": ek / ek_exact, "pressure_error_l1": float(perr),
+            "net_momentum": float(np.hypot(np.dot(state.mass, u), np.dot(state.mass, v))
+                                  / (state.mass.sum() * amp)),
             "nn_distance_spread": float(nn.std() / nn.mean()),
             **self._amplitude(state, t),
         }

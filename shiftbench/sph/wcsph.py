@@ -200,6 +200,26 @@ def _transport_correction(data, vol, mass, ptr, idx, period, h, scale, du):
         du[1, i] = -scale * sy / mass[i]
 
 
+@njit(cache=True, parallel=True, fastmath=FAST, error_model="numpy")
+def _neighbour_mean_pressure(data, p, ptr, idx, period, h, p_mean):
+    """p_mean_i [Pa]: the mean pressure of particle i and its fluid neighbours within 2h
+    (Basa, Quinlan & Lastiwka, IJNMF 60, 2009; docs/equations.md §4.5)."""
+    x, y = data[0], data[1]
+    px, py, ipx, ipy = kernels.period_terms(period)
+    reach2 = (kernels.SUPPORT * h) ** 2
+    for i in prange(x.shape[0]):
+        total = p[i]
+        count = 1.0
+        for k in range(ptr[i], ptr[i + 1]):
+            j = idx[k]
+            rx = kernels.min_image(x[i] - x[j], px, ipx)
+            ry = kernels.min_image(y[i] - y[j], py, ipy)
+            if rx * rx + ry * ry < reach2:
+                total += p[j]
+                count += 1.0
+        p_mean[i] = total / count
+
+
 def _wall_rates(walls, fields, i, xi, yi, ui, vi, rhoi, pi, px, py, ipx, ipy, h, visc, eta2,
                 morris_nu, approaching_only, viscous):
     """The wall neighbours' share of fluid particle i's velocity divergence and pressure and
@@ -250,14 +270,20 @@ def _wall_rates_typed(walls, fields, i, xi, yi, ui, vi, rhoi, pi, px, py, ipx, i
 
 
 @njit(cache=True, parallel=True, fastmath=FAST, error_model="numpy")
-def _rates(data, vol, ptr, idx, period, walls, wall_fields, wall_viscous, h, c0, rho0, alpha,
-           delta, approaching_only, morris_nu, p, grho, du, out):
+def _rates(data, vol, ptr, idx, period, walls, wall_fields, model, p, grho, du, p_mean, out):
     """Time derivatives of (x, y, u, v, rho) without the body force, into out (5, N).
+
+    ``model``: the terms fixed at setup, (h [m], c0 [m/s], rho0 [kg/m^3], alpha, delta,
+    approaching_only, morris_nu [m^2/s], wall_viscous); see :meth:`WCSPH.rate_model`.
 
     ``du`` (2, N) [m/s], or None: the transport-velocity correction of
     :func:`_transport_correction`. Particles then move with u + du, the continuity equation
     follows them (div of u + du) and the momentum equation gains div(rho u du) / rho
     (Adami, Hu & Adams, JCP 241, 2013, Eq. 10; docs/equations.md §4.4). None compiles none of it.
+
+    ``p_mean`` (N,) [Pa], or None: the neighbours' mean pressure of
+    :func:`_neighbour_mean_pressure`; the pressure force then uses p - p_mean_i for i and
+    its neighbours (Basa, Quinlan & Lastiwka, IJNMF 60, 2009; docs/equations.md §4.5).
 
     ``morris_nu`` > 0 replaces the alpha term by the laminar viscosity of Morris, Fox & Zhu
     (JCP 136, 1997) with kinematic viscosity nu [m^2/s] (docs/equations.md §4.1).
@@ -266,6 +292,7 @@ def _rates(data, vol, ptr, idx, period, walls, wall_fields, wall_viscous, h, c0,
     continuity equation with the wall's velocity, the momentum equation with p_w, and the
     viscous term only if ``wall_viscous`` (no-slip); never the density diffusion
     (docs/equations.md §9)."""
+    h, c0, rho0, alpha, delta, approaching_only, morris_nu, wall_viscous = model
     morris = morris_nu > 0.0
     eta2 = 0.01 * h * h
     x, y, u, v, rho = data[0], data[1], data[2], data[3], data[4]
@@ -277,6 +304,9 @@ def _rates(data, vol, ptr, idx, period, walls, wall_fields, wall_viscous, h, c0,
         dif = 0.0
         ax = 0.0
         ay = 0.0
+        pi = p[i]  # (p_i - p_mean_i) + (p_j - p_mean_i) = (p_i - 2 p_mean_i) + p_j
+        if p_mean is not None:
+            pi -= 2.0 * p_mean[i]
         for k in range(ptr[i], ptr[i + 1]):
             j = idx[k]
             rx = kernels.min_image(x[i] - x[j], px, ipx)
@@ -305,15 +335,15 @@ def _rates(data, vol, ptr, idx, period, walls, wall_fields, wall_viscous, h, c0,
             if approaching_only and pij > 0.0:
                 pij = 0.0
             if morris:  # nu (rho_i + rho_j) f r^2 / (r^2 + eta^2) (u_i - u_j), before / rho_i
-                s = -(p[i] + p[j]) * f
+                s = -(pi + p[j]) * f
                 m = morris_nu * (rho[i] + rho[j]) * f * r2 / (r2 + eta2)
                 ax += s * rx - m * uji
                 ay += s * ry - m * vji
             else:
-                s = (visc * pij - (p[i] + p[j])) * f
+                s = (visc * pij - (pi + p[j])) * f
                 ax += s * rx
                 ay += s * ry
-        wdiv, wax, way = _wall_rates(walls, wall_fields, i, x[i], y[i], u[i], v[i], rho[i], p[i],
+        wdiv, wax, way = _wall_rates(walls, wall_fields, i, x[i], y[i], u[i], v[i], rho[i], pi,
                                      px, py, ipx, ipy, h, visc, eta2, morris_nu, approaching_only,
                                      wall_viscous)
         div += wdiv
@@ -433,6 +463,12 @@ class WCSPH(Solver):
                                "of Adami et al. 2013 (adami: a background-pressure push and its "
                                "div(rho u du) term; fully periodic cases only); "
                                "docs/equations.md §4.4", choices=("none", "adami")),
+        "pressure_force": Parameter("case", "-", "pressure force: the case's choice (case), "
+                                    "(p_i + p_j) grad W (sum, delta-SPH as published), or with "
+                                    "the neighbours' mean pressure taken off, (p_i + p_j - 2 "
+                                    "p_mean_i) grad W (local_mean, Basa et al. 2009); "
+                                    "docs/equations.md §4.5",
+                                    choices=("case", "sum", "local_mean")),
         "background_pressure": Parameter(1.0, "rho0 c0^2", "background pressure p_b of "
                                          "transport = adami (Adami et al. 2013: p_b = rho0 c0^2)",
                                          low=0.0, low_open=True),
@@ -456,6 +492,7 @@ class WCSPH(Solver):
                 f"nu = {case.nu:g} m^2/s, which gives alpha = 8 nu / (h c0) = "
                 f"{8.0 * case.nu / (case.h * case.c0):.4g}; change the case's own viscosity "
                 "parameter instead (shiftbench list cases -v)")
+        self.pressure_force_of(case)
         term = self.viscous_term(case)
         if term == "morris" and not case.nu:
             raise ParameterError(f"wcsph.viscosity=morris needs a case with a kinematic viscosity "
@@ -472,6 +509,15 @@ class WCSPH(Solver):
 
     def _neighbor_list(self, case) -> NeighborList:
         return NeighborList(kernels.SUPPORT * case.h, self.skin * case.dx, case.periodic_box())
+
+    def pressure_force_of(self, case) -> str:
+        """The pressure force that runs: the parameter, or with ``case`` the case's
+        ``pressure_force`` (sum unless the case declares another)."""
+        form = case.pressure_force if self.pressure_force == "case" else self.pressure_force
+        if form not in ("sum", "local_mean"):
+            raise ParameterError(f"{case.name}.pressure_force must be sum or local_mean; "
+                                 f"got {form!r}")
+        return form
 
     def viscous_term(self, case) -> str:
         """The viscous term that runs: the parameter, or with ``case`` the case's
@@ -496,12 +542,21 @@ class WCSPH(Solver):
         return {"viscosity_model": term, "nu": self.alpha * case.h * case.c0 / 8.0,
                 "alpha_effective": self.alpha}
 
+    def rate_model(self) -> tuple:
+        """The rate pass's fixed terms, settled once at setup: (h, c0, rho0, alpha, delta,
+        approaching_only, morris_nu, wall_viscous) as :func:`_rates` reads them."""
+        return (float(self.h), float(self.c0), float(self.rho0), float(self._alpha),
+                float(self.delta), bool(self._monaghan), float(self._morris_nu),
+                self._slip == "no_slip")
+
     def describe(self) -> dict:
         out = dict(getattr(self, "_model", {}))
         if hasattr(self, "_eos"):
             out["negative_pressure"] = "clip" if self._eos.clip else "keep"
+        if hasattr(self, "_pressure_force"):
+            out["pressure_force"] = self._pressure_force
+        out["transport"] = self.transport
         if self.transport != "none":
-            out["transport"] = self.transport
             out["background_pressure_Pa"] = self._p_background
         if getattr(self, "walls", None) is not None:
             out["wall_slip"] = self._slip
@@ -531,8 +586,11 @@ class WCSPH(Solver):
         self._grho = np.empty((2, n))
         self._p_background = self.background_pressure * case.rho0 * case.c0 ** 2
         self._du = np.zeros((2, n)) if self.transport == "adami" else None
-        if self._du is not None:
-            self.timings["transport_pass"] = 0.0
+        self._pressure_force = self.pressure_force_of(case)
+        self._p_mean = np.empty(n) if self._pressure_force == "local_mean" else None
+        self._auxiliary = self._du is not None or self._p_mean is not None
+        if self._auxiliary:  # the transport correction and the mean pressure, when used
+            self.timings["auxiliary_pass"] = 0.0
         self._reuse_gradient = False  # True in stages 2-4 with density_gradient = first_stage
         self.t = 0.0
         self.walls = state.walls
@@ -540,6 +598,7 @@ class WCSPH(Solver):
         if self._slip not in ("no_slip", "free_slip"):
             raise ParameterError(f"{case.name}.wall_slip must be no_slip or free_slip; "
                                  f"got {self._slip!r}")
+        self._rate_model = self.rate_model()
         from shiftbench.api import Case
         self._moving = type(case).wall_motion is not Case.wall_motion
         self._returned = 0  # particles put back out of a wall since the last diagnostics()
@@ -658,6 +717,9 @@ class WCSPH(Solver):
         if self._du is not None:
             _transport_correction(data, self._vol, mass, nl.ptr, nl.idx, nl.period, self.h,
                                   self._p_background * self.h / (8.0 * self.c0), self._du)
+        if self._p_mean is not None:
+            _neighbour_mean_pressure(data, self._p, nl.ptr, nl.idx, nl.period, self.h,
+                                     self._p_mean)
         t25 = perf_counter()
         if w is not None:
             _wall_extrapolation(data, self._p, nl.period, w.pos[0], w.pos[1], nl.fluid_ptr,
@@ -668,16 +730,15 @@ class WCSPH(Solver):
         else:
             wall = None
         t3 = perf_counter()
-        _rates(data, self._vol, nl.ptr, nl.idx, nl.period, nl.wall_terms, wall,
-               self._slip == "no_slip", self.h, self.c0, self.rho0, self._alpha, self.delta,
-               self._monaghan, self._morris_nu, self._p, self._grho, self._du, out)
+        _rates(data, self._vol, nl.ptr, nl.idx, nl.period, nl.wall_terms, wall, self._rate_model,
+               self._p, self._grho, self._du, self._p_mean, out)
         self.case.add_body_force(data[0:2], out[2:4])
         t4 = perf_counter()
         tm = self.timings
         tm["neighbor_search"] += t1 - t0
         tm["density_gradient_pass"] += t2 - t1
-        if self._du is not None:
-            tm["transport_pass"] += t25 - t2
+        if self._auxiliary:
+            tm["auxiliary_pass"] += t25 - t2
         if w is not None:
             tm["wall_extrapolation"] += t3 - t25
         tm["rate_pass"] += t4 - t3
@@ -729,9 +790,9 @@ def _rates_check():
     _pressure_and_volume(data, np.full(n, 10.0), 20.0, 1000.0, True, -np.inf, p, vol)
     got, expected = python_reference(_density_gradient, [data, vol, nl.ptr, nl.idx, None, h, grho],
                                      (6,))
-    rates = python_reference(_rates, [data, vol, nl.ptr, nl.idx, None, None, None, False, h, 20.0,
-                                      1000.0, 0.02, 0.1, True, 0.0, p, expected[0], None,
-                                      np.empty((5, n))], (18,))
+    model = (h, 20.0, 1000.0, 0.02, 0.1, True, 0.0, False)
+    rates = python_reference(_rates, [data, vol, nl.ptr, nl.idx, None, None, None, model, p,
+                                      expected[0], None, None, np.empty((5, n))], (12,))
     return got + rates[0], expected + rates[1]
 
 
