@@ -403,7 +403,7 @@ class Case(Component):
     #: all pairs: the artificial viscosity, default) or "morris" (a laminar Laplacian, for a
     #: physical viscosity); `wcsph.viscosity` overrides it
     viscous_term: ClassVar[str] = "delta_sph"
-    #: the pressure force (docs/equations.md §4.5): "sum" ((p_i + p_j) grad W, delta-SPH,
+    #: the pressure force (docs/equations.md §4.6): "sum" ((p_i + p_j) grad W, delta-SPH,
     #: default) or "local_mean" (the neighbours' mean pressure taken off first, Basa et al.
     #: 2009: no zeroth-order error where the particles are disordered, momentum not exactly
     #: conserved); `wcsph.pressure_force` overrides it

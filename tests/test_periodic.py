@@ -176,7 +176,7 @@ def _transport_rates(registry, fields):
 
 def test_transport_velocity_terms_on_the_lattice(registry):
     """wcsph.transport = adami: the particles move with u + du, and the momentum equation
-    gains div(u du) (Adami et al. 2013, Eq. 10). A shear u = (sin ky, 0) carried across by
+    gains div(u du) (Adami et al. 2013). A shear u = (sin ky, 0) carried across by
     du = (0, c): du/dt gains c k cos ky = (du . grad) u and the density rate nothing (div du
     = 0). A uniform u = (U, 0) with du = (e sin kx, 0): the density rate gains -rho e k cos kx
     (the particles' volumes follow u + du) and du/dt gains U e k cos kx (the u div du part,

@@ -176,13 +176,13 @@ def _density_gradient(data, vol, ptr, idx, period, h, grho):
 
 @njit(cache=True, parallel=True, fastmath=FAST, error_model="numpy")
 def _transport_correction(data, vol, mass, ptr, idx, period, h, scale, du):
-    """The transport-velocity correction of Adami, Hu & Adams (JCP 241, 2013, Eq. 13),
+    """The transport-velocity correction of Adami, Hu & Adams (JCP 241, 2013),
 
         du_i = -scale / m_i sum_j (V_i^2 + V_j^2) grad_i W_ij   [m/s],
 
     scale = p_b dt_A / 2 [Pa s] with the background pressure p_b and Adami's step
     dt_A = h / (4 c0), so that du does not depend on this solver's own step
-    (docs/equations.md §4.4). Zero on a perfect lattice; it pushes particles towards one."""
+    (docs/equations.md §4.7). Zero on a perfect lattice; it pushes particles towards one."""
     x, y = data[0], data[1]
     px, py, ipx, ipy = kernels.period_terms(period)
     for i in prange(x.shape[0]):
@@ -203,7 +203,7 @@ def _transport_correction(data, vol, mass, ptr, idx, period, h, scale, du):
 @njit(cache=True, parallel=True, fastmath=FAST, error_model="numpy")
 def _neighbour_mean_pressure(data, p, ptr, idx, period, h, p_mean):
     """p_mean_i [Pa]: the mean pressure of particle i and its fluid neighbours within 2h
-    (Basa, Quinlan & Lastiwka, IJNMF 60, 2009; docs/equations.md §4.5)."""
+    (Basa, Quinlan & Lastiwka, IJNMF 60, 2009; docs/equations.md §4.6)."""
     x, y = data[0], data[1]
     px, py, ipx, ipy = kernels.period_terms(period)
     reach2 = (kernels.SUPPORT * h) ** 2
@@ -279,11 +279,11 @@ def _rates(data, vol, ptr, idx, period, walls, wall_fields, model, p, grho, du, 
     ``du`` (2, N) [m/s], or None: the transport-velocity correction of
     :func:`_transport_correction`. Particles then move with u + du, the continuity equation
     follows them (div of u + du) and the momentum equation gains div(rho u du) / rho
-    (Adami, Hu & Adams, JCP 241, 2013, Eq. 10; docs/equations.md §4.4). None compiles none of it.
+    (Adami, Hu & Adams, JCP 241, 2013; docs/equations.md §4.7). None compiles none of it.
 
     ``p_mean`` (N,) [Pa], or None: the neighbours' mean pressure of
     :func:`_neighbour_mean_pressure`; the pressure force then uses p - p_mean_i for i and
-    its neighbours (Basa, Quinlan & Lastiwka, IJNMF 60, 2009; docs/equations.md §4.5).
+    its neighbours (Basa, Quinlan & Lastiwka, IJNMF 60, 2009; docs/equations.md §4.6).
 
     ``morris_nu`` > 0 replaces the alpha term by the laminar viscosity of Morris, Fox & Zhu
     (JCP 136, 1997) with kinematic viscosity nu [m^2/s] (docs/equations.md §4.1).
@@ -462,12 +462,12 @@ class WCSPH(Solver):
                                "(none, delta-SPH as published), or with the transport velocity "
                                "of Adami et al. 2013 (adami: a background-pressure push and its "
                                "div(rho u du) term; fully periodic cases only); "
-                               "docs/equations.md §4.4", choices=("none", "adami")),
+                               "docs/equations.md §4.7", choices=("none", "adami")),
         "pressure_force": Parameter("case", "-", "pressure force: the case's choice (case), "
                                     "(p_i + p_j) grad W (sum, delta-SPH as published), or with "
                                     "the neighbours' mean pressure taken off, (p_i + p_j - 2 "
                                     "p_mean_i) grad W (local_mean, Basa et al. 2009); "
-                                    "docs/equations.md §4.5",
+                                    "docs/equations.md §4.6",
                                     choices=("case", "sum", "local_mean")),
         "background_pressure": Parameter(1.0, "rho0 c0^2", "background pressure p_b of "
                                          "transport = adami (Adami et al. 2013: p_b = rho0 c0^2)",
