@@ -143,6 +143,7 @@ class DeltaPlus(Shifter):
 
     name = "delta_plus"
     description = "explicit shifting of delta-plus-SPH (Sun et al. 2017), Table II 'Explicit'"
+    supports = ("periodic", "walls")  # sums over the CSR lists with the minimum image and walls
     parameters = {
         "R": Parameter(0.2, "-", "anti-clustering coefficient", low=0.0),
         "n": Parameter(4, "-", "anti-clustering exponent", low=1, high=15),

@@ -7,6 +7,7 @@ class NoShifting(Shifter):
 
     name = "no_shifting"
     description = "no particle shifting (reference for relative CPU time)"
+    supports = ("periodic", "walls")  # nothing to get wrong
 
 
 @hookimpl

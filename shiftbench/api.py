@@ -249,6 +249,54 @@ class ShiftResult:
     correct_fields: bool = False
 
 
+@dataclass(frozen=True)
+class Pairs:
+    """Every neighbour of every fluid particle within the kernel support 2h, one entry per
+    ordered pair (i, j), as flat arrays: ``i`` the fluid particle; ``j`` the neighbour's
+    index (into the fluid arrays, or into ``state.walls`` where ``wall``); ``rx``, ``ry`` =
+    x_i - x_j [m] with the minimum image in a periodic box; ``r`` [m]; ``vol`` the
+    neighbour's volume V_j [m^2]. A kernel sum over ``pairs`` includes the walls and the
+    periodic images, so a shifter that sums over it is right on every case."""
+
+    i: np.ndarray
+    j: np.ndarray
+    rx: np.ndarray
+    ry: np.ndarray
+    r: np.ndarray
+    vol: np.ndarray
+    wall: np.ndarray
+
+    def sum(self, values: np.ndarray, n: int) -> np.ndarray:
+        """sum_j values over each fluid particle's pairs: (n,) from (P,), or (k, n) from (k, P)."""
+        values = np.asarray(values, dtype=float)
+        if values.ndim == 1:
+            return np.bincount(self.i, weights=values, minlength=n)
+        return np.stack([np.bincount(self.i, weights=v, minlength=n) for v in values])
+
+
+def _pair_geometry(state: ParticleState, nl, reach: float) -> Pairs:
+    """The :class:`Pairs` of a neighbour list (numpy; once per step, on first use)."""
+    x, y = state.pos
+    groups = [(nl.ptr, nl.idx, x, y, state.volume, False)]
+    if state.walls is not None and nl.wall_ptr is not None:
+        w = state.walls
+        groups.append((nl.wall_ptr, nl.wall_idx, w.pos[0], w.pos[1], w.vol, True))
+    parts = []
+    for ptr, idx, xs, ys, vols, wall in groups:
+        i = np.repeat(np.arange(state.n), np.diff(ptr))
+        j = np.asarray(idx[:ptr[-1]])
+        d = [x[i] - xs[j], y[i] - ys[j]]
+        if nl.period is not None:
+            for a in (0, 1):
+                if nl.period[a] > 0:
+                    d[a] -= nl.period[a] * np.rint(d[a] * nl.period[2 + a])
+        r = np.hypot(d[0], d[1])
+        keep = r < reach
+        parts.append((i[keep], j[keep], d[0][keep], d[1][keep], r[keep], vols[j[keep]],
+                      np.full(int(keep.sum()), wall)))
+    return Pairs(*(np.concatenate(column) for column in zip(*parts)))
+
+
 class ShiftContext:
     """What a shifter sees besides the state: geometry, time step and core kernel sums.
 
@@ -262,6 +310,7 @@ class ShiftContext:
         self.h, self.dx, self.dt, self.t, self.step = h, dx, dt, t, step
         self.c0, self.rho0, self.u_ref = c0, rho0, u_ref
         self._surface: dict = {}
+        self._pairs: Pairs | None = None
         #: seconds per named phase of this step's shifting (summed per run by the runner)
         self.timings: dict[str, float] = {}
 
@@ -273,6 +322,14 @@ class ShiftContext:
             yield
         finally:
             self.timings[phase] = self.timings.get(phase, 0.0) + time.perf_counter() - t0
+
+    def pairs(self) -> Pairs:
+        """Every fluid particle's neighbours within 2h with their pair geometry, walls and
+        periodic images included (:class:`Pairs`; numpy, built once per step on first use)."""
+        if self._pairs is None:
+            from shiftbench.kernels import SUPPORT
+            self._pairs = _pair_geometry(self.state, self.neighbors, SUPPORT * self.h)
+        return self._pairs
 
     def surface(self, method: str = "marrone"):
         """:class:`shiftbench.sph.surface.SurfaceInfo` at the current positions.
@@ -286,12 +343,22 @@ class ShiftContext:
         return self._surface[method]
 
 
+#: what a shifter may declare it handles besides open, fluid-only domains
+SUPPORTS = ("periodic", "walls")
+
+
 class Shifter(Component):
     """A particle-shifting method. The defaults mean "no shift" (docs/equations.md §4.4).
 
     Override :meth:`shift`; it is called once per time step after the full RK4
     step, on positions only. Return a :class:`ShiftResult`.
     """
+
+    #: what the method handles besides an open, fluid-only domain: "periodic" (its pair
+    #: vectors take the minimum image across a periodic seam) and "walls" (wall particles
+    #: enter its sums). Sums over ctx.pairs() or ctx.surface() do both. A shifter that
+    #: declares neither runs on open fluid-only cases only (docs/shifter-contract.md)
+    supports: ClassVar[tuple[str, ...]] = ()
 
     def setup(self, case: "Case", solver: "Solver") -> None:
         """Called once per run before the first step (allocate work arrays here)."""
@@ -410,6 +477,9 @@ class Case(Component):
     pressure_force: ClassVar[str] = "sum"
     #: the wall condition of the viscous term (docs/equations.md §9): "no_slip" or "free_slip"
     wall_slip: ClassVar[str] = "no_slip"
+    #: the case has solid walls (build() returns state.walls); a shifter must declare
+    #: "walls" in Shifter.supports to run on it (checked before anything is built)
+    has_walls: ClassVar[bool] = False
     #: negative pressures in the momentum equation (docs/equations.md §4.2): "keep" (default)
     #: or "clip" (set to 0: for flows in air that cannot carry tension); `wcsph.negative_pressure`
     #: overrides it
@@ -479,7 +549,7 @@ class Case(Component):
     def snapshot_fields(self, state: ParticleState, t: float) -> dict[str, np.ndarray]:
         """Arrays of the case's own kept with the particle snapshots (at the sample instants
         and t_end, after measure()), e.g. a profile along a wall for report_figures; names
-        must not be the runner's (runner.SNAPSHOT_FIELDS). Default none."""
+        must not be the runner's (shiftbench.schema.SNAPSHOT_FIELDS). Default none."""
         return {}
 
     @classmethod
@@ -551,6 +621,16 @@ class Solver(Component):
     def diagnostics(self) -> dict:
         """The solver's own diagnostics since the last call, added to every sample row
         (e.g. how often its boundary treatment intervened). Default: none."""
+        return {}
+
+    def phase_timings(self) -> dict[str, float]:
+        """Wall seconds per phase of the steps so far, {phase: s} (the summary's
+        phase_<phase>_s columns). Default: none."""
+        return {}
+
+    def neighbor_stats(self) -> dict[str, int]:
+        """{"pairs_listed": pairs in the current neighbour list, "builds": list rebuilds so
+        far} (the summary's mean_neighbors_listed and neighbor_builds). Default: none."""
         return {}
 
     def rhs_evaluations(self) -> int:

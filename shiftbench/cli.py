@@ -14,8 +14,10 @@ from pathlib import Path
 from shiftbench import __version__, compiled, results, signals
 from shiftbench.api import ParameterError
 from shiftbench.registry import KINDS, load
-from shiftbench.runner import (ALLOW_LARGE, RunSpec, build_components, canonical, execute,
-                               parse_variant, unique, versions)
+from shiftbench.limits import ALLOW_LARGE
+from shiftbench.provenance import versions
+from shiftbench.runner import execute
+from shiftbench.spec import RunSpec, build_components, canonical, parse_variant, unique
 
 EXIT_USAGE = 2
 
@@ -258,7 +260,7 @@ def _execute_cells(registry, specs, args, settings, out: Path, baseline, timeout
     """The suite's cells on local workers or a SLURM job array (shiftbench.executors);
     returns the number of cells run."""
     from shiftbench import executors
-    from shiftbench.runner import prime_cache
+    from shiftbench.priming import prime_cache
     backend = args.executor or settings.get("executor", "local")
     jobs = args.jobs if args.jobs is not None else int(settings.get("jobs", 1))
     if jobs < 1:
@@ -358,7 +360,7 @@ def _execute(registry, specs, threads: int, out: Path, quiet: bool, skip_done: b
         from shiftbench.executors import cells
         whole = [[s.run_id(s.dx(registry)) for s in cell] for cell in cells(specs)]
         done_ids = {i for ids in whole if all(i in done_ids for i in ids) for i in ids}
-    from shiftbench.runner import prime_cache
+    from shiftbench.priming import prime_cache
     progress = not quiet and sys.stderr.isatty()
     done = 0
     try:
@@ -495,7 +497,7 @@ def _cmd_check_plugin(args, registry) -> int:
                     if u.name == args.name), "")
         raise UsageError(f"unknown shifter or case '{args.name}' (known: {known}){why}")
     entry = registry.entries[kind][args.name]
-    from shiftbench.runner import prime_cache
+    from shiftbench.priming import prime_cache
     prime_cache([], registry.plugins_dirs)  # the compiled-code self-check, before any kernel runs here
     print(f"conformance of {kind[:-1]} '{args.name}' [{entry.origin}]:")
     with signals.no_process_exit():
@@ -558,7 +560,7 @@ def main(argv: list[str] | None = None) -> int:
         args = _parser().parse_args(argv)
         if args.allow_large:  # an environment variable, so that worker processes see it too
             os.environ[ALLOW_LARGE] = "1"
-        from shiftbench.runner import INVOCATION_ENV
+        from shiftbench.provenance import INVOCATION_ENV
         import uuid
         os.environ[INVOCATION_ENV] = uuid.uuid4().hex[:12]  # this command's runs, and its workers'
         registry = load(args.plugins_dir, args.block)

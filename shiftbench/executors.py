@@ -30,8 +30,11 @@ from pathlib import Path
 
 from shiftbench import results
 from shiftbench.api import ParameterError
-from shiftbench.runner import (INVOCATION_ENV, RunSpec, estimated_steps, execute, invocation_id,
-                               prime_cache)
+from shiftbench.limits import estimated_steps
+from shiftbench.priming import prime_cache
+from shiftbench.provenance import INVOCATION_ENV, invocation_id
+from shiftbench.runner import execute
+from shiftbench.spec import RunSpec
 
 #: jobs.json in the output folder: the submitted SLURM jobs, for --status after a detach
 JOBS = "jobs.json"

@@ -250,6 +250,7 @@ class ImplicitShifter(Shifter):
 
     localized = False
     diagonal = False
+    supports = ("periodic", "walls")  # the block assembly and kernel sums take both
     parameters = {**IMPLICIT_PARAMETERS,
                   "cg_rtol": Parameter(1e-6, "-", "CG relative residual tolerance", low=0.0,
                                        low_open=True),

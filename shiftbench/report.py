@@ -20,7 +20,7 @@ import pandas as pd
 
 from shiftbench import results
 from shiftbench.api import Case, Metric, Reading, Shifter
-from shiftbench.runner import DIAGNOSTICS, IDENT
+from shiftbench.schema import DIAGNOSTICS, IDENT
 
 RELATIVE_CPU = "relative_cpu"
 LINESTYLES = ("-", "--", ":", "-.")
@@ -668,7 +668,7 @@ def _machine(sm: pd.DataFrame) -> str:
         models = sorted(set(sm["cpu_model"].astype(str)))
         cores = sorted(set(sm["cpu_count"].astype(int)))
         return f"{'; '.join(models)}, {'/'.join(map(str, cores))} cores"
-    from shiftbench.runner import cpu_model
+    from shiftbench.provenance import cpu_model
     return f"{cpu_model()}, {os.cpu_count()} cores (this machine; the tables do not record it)"
 
 
@@ -679,7 +679,7 @@ def build(results_dir: Path, out: Path | None = None, registry=None, command: st
     index.md. ``baseline`` is the label relative CPU times divide by (default: the
     invocation's, else the no-op shifter's runs). ``note(text)`` is told of each case
     reported without its declarations (its plugin is not loaded here)."""
-    from shiftbench.runner import versions
+    from shiftbench.provenance import versions
     results_dir = Path(results_dir)
     out = Path(out) if out is not None else results_dir / "report"
     out.mkdir(parents=True, exist_ok=True)

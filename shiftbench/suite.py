@@ -22,7 +22,7 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 from shiftbench.api import ParameterError
-from shiftbench.runner import RunSpec, canonical, parse_variant, unique
+from shiftbench.spec import RunSpec, canonical, parse_variant, unique
 
 ALL = "all"
 #: a suite with more runs than this needs an explicit override (--allow-many)

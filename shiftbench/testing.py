@@ -102,6 +102,19 @@ def _shift(cls, state, step: int = 1, box=None) -> ShiftResult:
     return res
 
 
+def _box(cls, state) -> ParticleState:
+    """``state`` in a box of walls for a shifter that declares "walls" (Shifter.supports),
+    the open patch as it is for one that does not."""
+    return _walled(state) if "walls" in cls.supports else state
+
+
+def _needs(cls, what: str) -> str | None:
+    """Why a check of what the shifter does not declare it supports is not applicable."""
+    if what in cls.supports:
+        return None
+    return f"not applicable: {cls.name} does not declare '{what}' in Shifter.supports"
+
+
 def _dr(res: ShiftResult, n: int) -> np.ndarray:
     return np.zeros((2, n)) if res.displacement is None else res.displacement
 
@@ -126,7 +139,7 @@ def check_parameters(cls):
 
 def check_output_shapes(cls):
     """displacement (2, N) float64 or None; flagged (N,) bool or None"""
-    state = _walled(_lattice(jitter=0.1))
+    state = _box(cls, _lattice(jitter=0.1))
     res = _shift(cls, state)
     if res.displacement is not None:
         d = res.displacement
@@ -139,12 +152,14 @@ def check_output_shapes(cls):
 
 def check_finite(cls):
     """finite displacement on a strongly jittered lattice"""
-    state = _walled(_lattice(jitter=0.25, seed=3))
+    state = _box(cls, _lattice(jitter=0.25, seed=3))
     assert np.isfinite(_dr(_shift(cls, state), state.n)).all(), "non-finite displacement"
 
 
 def check_zero_on_perfect_lattice(cls):
     """zero shift on a perfect lattice of fluid at rest in a box of wall particles"""
+    if why := _needs(cls, "walls"):
+        return why
     state = _walled(_lattice())
     d = _dr(_shift(cls, state), state.n)
     worst = float(np.hypot(*d).max())
@@ -153,6 +168,8 @@ def check_zero_on_perfect_lattice(cls):
 
 def check_walls_fixed(cls):
     """wall particles are never moved, and the displacement covers the fluid only"""
+    if why := _needs(cls, "walls"):
+        return why
     state = _walled(_lattice(jitter=0.1, seed=5))
     before = state.walls.pos.copy()
     res = _shift(cls, state)
@@ -163,6 +180,8 @@ def check_walls_fixed(cls):
 
 def check_no_wall_crossing(cls):
     """a strongly jittered fluid in a walled box never ends up past the wall face"""
+    if why := _needs(cls, "walls"):
+        return why
     state = _walled(_lattice(jitter=0.25, seed=7))
     centre = state.walls.pos.mean(axis=1, keepdims=True)
     face = np.abs(state.walls.pos - centre).min() - 0.5 * DX  # halfway to the first wall row
@@ -175,15 +194,15 @@ def check_no_wall_crossing(cls):
 
 def check_bounded(cls):
     """|dr| <= 0.5 dx on a jittered lattice (sigma = 0.1 dx)"""
-    state = _walled(_lattice(jitter=0.1, seed=1))
+    state = _box(cls, _lattice(jitter=0.1, seed=1))
     worst = float(np.hypot(*_dr(_shift(cls, state), state.n)).max())
     assert worst <= 0.5 * DX, f"max |dr| = {worst / DX:.3f} dx"
 
 
 def check_translation_invariance(cls):
     """the same shift after translating the particles"""
-    a = _walled(_lattice(jitter=0.1, seed=2))
-    b = _walled(_lattice(jitter=0.1, seed=2, offset=(3.7, -1.3)))
+    a = _box(cls, _lattice(jitter=0.1, seed=2))
+    b = _box(cls, _lattice(jitter=0.1, seed=2, offset=(3.7, -1.3)))
     da, db = _dr(_shift(cls, a), a.n), _dr(_shift(cls, b), b.n)
     diff = float(np.abs(da - db).max())
     assert diff < 1e-6 * DX, f"shift changes by {diff / DX:.2e} dx under translation"
@@ -202,6 +221,8 @@ def _periodic_lattice(jitter: float = 0.0, seed: int = 0, offset=(0.0, 0.0)):
 
 def check_zero_on_periodic_lattice(cls):
     """zero shift everywhere on a perfect periodic lattice (no surface, no walls)"""
+    if why := _needs(cls, "periodic"):
+        return why
     state, box = _periodic_lattice()
     d = _dr(_shift(cls, state, box=box), state.n)
     worst = float(np.hypot(*d).max())
@@ -210,6 +231,8 @@ def check_zero_on_periodic_lattice(cls):
 
 def check_periodic_seam(cls):
     """the same shift after translating a jittered periodic state across the seam"""
+    if why := _needs(cls, "periodic"):
+        return why
     a, box = _periodic_lattice(jitter=0.1, seed=6)
     b, _ = _periodic_lattice(jitter=0.1, seed=6, offset=(7.3 * DX, -11.6 * DX))
     da, db = _dr(_shift(cls, a, box=box), a.n), _dr(_shift(cls, b, box=box), b.n)
@@ -225,7 +248,7 @@ def check_deterministic(cls):
     before = numba.get_num_threads()
     numba.set_num_threads(1)
     try:
-        state = _walled(_lattice(jitter=0.1, seed=4))
+        state = _box(cls, _lattice(jitter=0.1, seed=4))
         d1, d2 = _dr(_shift(cls, state), state.n), _dr(_shift(cls, state), state.n)
     finally:
         numba.set_num_threads(before)
@@ -243,7 +266,7 @@ def check_base_behaviour_is_zero(cls):
 def check_case_steps(cls):
     """ten steps of a free-surface patch (dx = 0.1 m) without NaN"""
     from shiftbench.registry import load
-    from shiftbench.runner import Simulation
+    from shiftbench.simulation import Simulation
     case = SpinningPatch(dx=0.1, side=16)
     sim = Simulation(case, load().get("solvers", "wcsph")(), cls())
     for _ in range(10):
@@ -265,7 +288,7 @@ def _built(cls):
     from shiftbench.registry import load
     case = cls().warmup_copy()
     case.check()
-    from shiftbench.runner import checked_state
+    from shiftbench.simulation import checked_state
     solver = load().get("solvers", "wcsph")()
     return case, solver, checked_state(case, case.build(solver.equation_of_state(case)))
 
@@ -282,7 +305,7 @@ def check_case_declaration(cls):
         value = getattr(case, attr, None)
         assert isinstance(value, (int, float)) and math.isfinite(value) and value > 0, \
             f"{attr} = {value!r}, expected a positive number (a parameter or an attribute)"
-    from shiftbench.runner import DIAGNOSTICS
+    from shiftbench.schema import DIAGNOSTICS
     names = {m.name for m in cls.metrics}
     for r in cls.readings:
         if r.metric in {m.name for m in DIAGNOSTICS}:
@@ -302,6 +325,9 @@ def check_case_builds(cls):
     assert state.mass.shape == (state.n,), f"mass of shape {state.mass.shape}"
     assert np.isfinite(state.data).all(), "non-finite initial data"
     assert (state.mass > 0).all() and (state.rho > 0).all(), "non-positive mass or density"
+    assert (state.walls is not None) == cls.has_walls, \
+        f"build() {'returns' if state.walls is not None else 'has no'} walls but the case " \
+        f"declares has_walls = {cls.has_walls}"
 
 
 def _may_be_nan(cls) -> set[str]:
@@ -322,7 +348,7 @@ def check_case_measures(cls):
             f"'{key}' is {type(value).__name__}, not a number"
         assert math.isfinite(value) or (key in references and math.isnan(value)), \
             f"'{key}' = {value} at t = 0"
-    from shiftbench.runner import RESERVED
+    from shiftbench.schema import RESERVED
     taken = sorted(set(row) & RESERVED)
     assert not taken, f"measure() returns the runner's own columns: {', '.join(taken)}"
     expected = {m.name for m in cls.metrics} | {m.exact for m in cls.metrics if m.exact}
@@ -333,7 +359,7 @@ def check_case_measures(cls):
 def check_case_short_run(cls):
     """five steps of the case's small copy complete with finite data; its snapshot fields
     are named arrays"""
-    from shiftbench.runner import Simulation
+    from shiftbench.simulation import Simulation
     case, solver, _ = _built(cls)
     sim = Simulation(case, solver, Shifter())
     for _ in range(5):
@@ -344,7 +370,7 @@ def check_case_short_run(cls):
     bad = [k for k, v in row.items() if not math.isfinite(v)
            and not (k in references and math.isnan(v))]
     assert not bad, f"non-finite metrics after five steps: {', '.join(bad)}"
-    from shiftbench.runner import SNAPSHOT_FIELDS
+    from shiftbench.schema import SNAPSHOT_FIELDS
     fields = case.snapshot_fields(sim.state, sim.t)
     assert isinstance(fields, dict), f"snapshot_fields() returned {type(fields).__name__}"
     for key, value in fields.items():
@@ -368,7 +394,9 @@ def _verdicts(checks, cls) -> list[tuple[str, str, str]]:
         except (Exception, SystemExit) as exc:  # noqa: BLE001 - a broken plugin is a verdict
             out.append((label, "ERROR", f"{type(exc).__name__}: {exc}".splitlines()[0]))
         else:
-            out.append((label, "N/A" if note == "not applicable" else "PASS", check.__doc__))
+            na = isinstance(note, str) and note.startswith("not applicable")
+            out.append((label, "N/A" if na else "PASS", note if na and note != "not applicable"
+                        else check.__doc__))
     return out
 
 
@@ -403,7 +431,10 @@ def _as_test(check, kind):
     if kind == "shifters":
         def test(self, shiftbench_shifter):
             from shiftbench.registry import load
-            check(load().get("shifters", shiftbench_shifter))
+            note = check(load().get("shifters", shiftbench_shifter))
+            if isinstance(note, str) and note.startswith("not applicable"):
+                import pytest
+                pytest.skip(note)
     else:
         def test(self, shiftbench_case):
             from shiftbench.registry import load

@@ -7,7 +7,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from shiftbench.runner import RunSpec, Simulation, build_components
+from shiftbench.simulation import Simulation
+from shiftbench.spec import RunSpec, build_components
 from shiftbench_cases.elliptical_drop import EllipticalDrop
 
 from test_plugins import fake_distribution, shiftbench

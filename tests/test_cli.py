@@ -7,7 +7,7 @@ import sys
 import pandas as pd
 import pytest
 
-from shiftbench.runner import sample_times
+from shiftbench.simulation import sample_times
 
 TIMESERIES_COLUMNS = (
     "run_id case shifter solver dx step t a_sph b_sph a_extent b_extent a_exact b_exact "

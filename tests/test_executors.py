@@ -205,7 +205,9 @@ def test_every_run_records_the_machine_and_its_memory(registry):
     """The summary carries the cell, host, load average, governor, affinity, busy flag and
     the run's own peak memory per particle (positive, and below the size check's generous
     estimate per particle)."""
-    from shiftbench.runner import BYTES_PER_PARTICLE, RunSpec, execute
+    from shiftbench.limits import BYTES_PER_PARTICLE
+    from shiftbench.runner import execute
+    from shiftbench.spec import RunSpec
     spec = RunSpec("oscillating_droplet", "lniips", case_params={"dx": 0.025, "t_end": 0.05})
     _, summary, _ = execute(registry, spec, 1)
     assert summary["cell"] == spec.cell() and summary["host"]

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from shiftbench.runner import RunSpec, Simulation, build_components
+from shiftbench.simulation import Simulation
+from shiftbench.spec import RunSpec, build_components
 from shiftbench_cases.impinging_jet.free_streamline import (plate_position, plate_speed,
                                                             pressure_coefficient)
 

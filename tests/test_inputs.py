@@ -5,7 +5,7 @@ import sys
 
 import pytest
 
-from shiftbench.runner import RunSpec, canonical, parse_variant, unique
+from shiftbench.spec import RunSpec, canonical, parse_variant, unique
 from shiftbench.suite import load, plan
 
 

@@ -5,7 +5,8 @@ import pandas as pd
 import pytest
 
 from shiftbench.neighbors import NeighborList
-from shiftbench.runner import RunSpec, Simulation, build_components
+from shiftbench.simulation import Simulation
+from shiftbench.spec import RunSpec, build_components
 from shiftbench.sph.surface import detect_surface
 
 from conftest import lattice_state

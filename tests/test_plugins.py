@@ -162,3 +162,81 @@ def test_check_plugin_verdicts():
     assert out.returncode == 0, out.stdout
     assert "PASS  zero_on_perfect_lattice" in out.stdout and "0 failed" in out.stdout
     assert shiftbench("check-plugin", "nope").returncode == 2
+
+
+PAIR_SUM_PLUGINS = '''
+"""Fickian shifting dr = -D h^2 sum_j V_j grad W_ij in plain numpy, twice: once from the raw
+CSR list (no minimum image, no walls, declares nothing), once from ctx.pairs()."""
+import numpy as np
+from shiftbench import Parameter, Shifter, ShiftResult, hookimpl
+
+
+def dw_over_r(r, h):  # Wendland C2 (2D), dW/dr / r
+    q = r / h
+    return np.where(q < 2.0, 7.0 / (4.0 * np.pi * h * h) * -5.0 * (1.0 - 0.5 * q) ** 3 / h ** 2,
+                    0.0)
+
+
+class RawFickian(Shifter):
+    name = "raw_fickian"
+    description = "Fickian shift from the raw neighbour list"
+    parameters = {"D": Parameter(0.05, "-", "coefficient in units of h^2", low=0.0)}
+
+    def shift(self, state, ctx):
+        nl, n = ctx.neighbors, state.n
+        i = np.repeat(np.arange(n), np.diff(nl.ptr))
+        j = nl.idx[:nl.ptr[-1]]
+        rx, ry = state.pos[0][i] - state.pos[0][j], state.pos[1][i] - state.pos[1][j]
+        f = state.volume[j] * dw_over_r(np.hypot(rx, ry), ctx.h)
+        g = np.stack([np.bincount(i, f * rx, n), np.bincount(i, f * ry, n)])
+        return ShiftResult(displacement=-self.D * ctx.h ** 2 * g)
+
+
+class PairsFickian(RawFickian):
+    name = "pairs_fickian"
+    description = "Fickian shift from ctx.pairs()"
+    supports = ("periodic", "walls")
+
+    def shift(self, state, ctx):
+        p = ctx.pairs()
+        f = p.vol * dw_over_r(p.r, ctx.h)
+        return ShiftResult(displacement=-self.D * ctx.h ** 2 * p.sum([f * p.rx, f * p.ry], state.n))
+
+
+class RawClaims(RawFickian):
+    name = "raw_claims"
+    description = "the raw sum, claiming what it does not do"
+    supports = ("periodic", "walls")
+
+
+@hookimpl
+def shiftbench_register_shifters():
+    return [RawFickian, PairsFickian, RawClaims]
+'''
+
+
+def test_a_plain_numpy_shifter_is_right_with_ctx_pairs_and_fenced_without(tmp_path):
+    """A pair sum written against ctx.pairs() passes every check, the periodic and walled
+    ones included; the same sum from the raw CSR list declares nothing, so those checks are
+    N/A for it and a run on a periodic or walled case is a one-line error naming what it
+    lacks. Claiming support it does not have fails the checks (measured: 0.050 dx on the
+    perfect walled and periodic lattices, 0.058 dx across the seam)."""
+    from shiftbench.registry import load
+    from shiftbench.testing import run_checks
+    (tmp_path / "fickian.py").write_text(PAIR_SUM_PLUGINS)
+    registry = load([tmp_path])
+
+    def verdicts(name):
+        return {check: verdict for check, verdict, _ in run_checks(registry.get("shifters", name))}
+    good, raw, claims = (verdicts(n) for n in ("pairs_fickian", "raw_fickian", "raw_claims"))
+    assert set(good.values()) == {"PASS", "N/A"} and list(good.values()).count("N/A") == 1, good
+    walled = ("zero_on_perfect_lattice", "walls_fixed", "no_wall_crossing")
+    periodic = ("zero_on_periodic_lattice", "periodic_seam")
+    assert all(raw[c] == "N/A" for c in walled + periodic) and "FAIL" not in raw.values(), raw
+    assert [c for c in walled + periodic if claims[c] == "FAIL"] == [
+        "zero_on_perfect_lattice", "zero_on_periodic_lattice", "periodic_seam"], claims
+    for case, missing in (("taylor_green", "periodic"), ("hydrostatic_tank", "walls")):
+        run = shiftbench("run", case, "--plugins-dir", str(tmp_path), "--shifter", "raw_fickian",
+                         "--dx", "0.1", "--t-end", "0.01")
+        assert run.returncode == 2 and len(run.stderr.strip().splitlines()) == 1, run.stderr
+        assert f"does not declare support for {missing}" in run.stderr, run.stderr

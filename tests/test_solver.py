@@ -3,7 +3,8 @@ import numpy as np
 import pytest
 
 from shiftbench.geometry import ellipse_axes
-from shiftbench.runner import RunSpec, Simulation, build_components
+from shiftbench.simulation import Simulation
+from shiftbench.spec import RunSpec, build_components
 
 T_QUARTER = 1.206836      # first maximum of the semi-major axis [s]
 T_PAPER = 15.687          # tU/R = 15.687 (3.25 periods)
@@ -76,7 +77,8 @@ ALLOCATION_PROBE = """
 import json, tracemalloc
 from numba.core.runtime import rtsys
 from shiftbench.registry import load
-from shiftbench.runner import RunSpec, Simulation, build_components
+from shiftbench.simulation import Simulation
+from shiftbench.spec import RunSpec, build_components
 out = {}
 for dx in (0.05, 0.025):
     # a skin of 3 dx: no neighbour-list rebuild (which allocates the new list) in 5 steps

@@ -43,7 +43,7 @@ def test_bad_suites_are_clear_errors(tmp_path, registry):
     with pytest.raises(ParameterError, match="unknown suite 'nope' \\(known: cost, dam_break, "
                        "elliptical_drop, hydrostatic_tank, impinging_jet, lniips_variants, "
                        "moving_square, "
-                       "scaling, table2, taylor_green, all"):
+                       "scaling, table2, taylor_green, taylor_green_transport, all"):
         suite.load("nope", registry)
     bad = tmp_path / "bad.toml"
     bad.write_text('case = "oscillating_droplet"\nshifters = ["no_shifting"]\nrepet = 2\n')

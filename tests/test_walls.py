@@ -5,7 +5,8 @@ import pytest
 
 from shiftbench.api import ParticleState, ShiftContext, WallParticles
 from shiftbench.neighbors import NeighborList, build_csr
-from shiftbench.runner import RunSpec, Simulation, build_components
+from shiftbench.simulation import Simulation
+from shiftbench.spec import RunSpec, build_components
 from shiftbench.sph.kernel_sums import kernel_sums
 
 DX = 0.01
@@ -237,7 +238,7 @@ def test_dam_break_keeps_the_fluid_out_of_the_walls(registry, name):
     the wall return (docs/equations.md §9.6) and the closed 6 H tank, every method put 1-6
     particles past a face here and single particles of the run-up left over the 3 H far wall
     (measured); the count of particles the solver put back is reported, not asserted."""
-    from shiftbench.runner import parse_variant
+    from shiftbench.spec import parse_variant
     method, params = parse_variant(name)
     case, solver, shifter = build_components(
         registry, RunSpec("dam_break", method, case_params={"H_over_dx": 20.0},

@@ -99,6 +99,7 @@ class DamBreak(Case):
     )
     summary = ("front_position_error", "probe_pressure_error", "mechanical_energy_loss")
     default_suite = "dam_break"
+    has_walls = True
 
     def __init__(self, **overrides) -> None:
         super().__init__(**overrides)

@@ -39,6 +39,7 @@ class HydrostaticTank(Case):
     wall_slip = "free_slip"
     sample_dt = 0.05
     default_suite = "hydrostatic_tank"
+    has_walls = True
     metrics = (
         Metric("max_speed_ratio", "-", "max |u| / sqrt(g H) over the fluid (0 exact)",
                group="velocity", relative=True),

@@ -86,6 +86,7 @@ class ImpingingJet(Case):
                 Reading("sheet_thickness"))
     summary = ("plate_pressure_error_l1", "plate_pressure_noise", "plate_force_error")
     default_suite = "impinging_jet"
+    has_walls = True
 
     def __init__(self, **overrides) -> None:
         super().__init__(**overrides)

@@ -65,6 +65,7 @@ class MovingSquare(Case):
                 Reading("drag_coefficient"), Reading("drag_noise"), Reading("lift_coefficient"))
     summary = ("drag_coefficient", "drag_coefficient_mean", "drag_noise", "lift_coefficient")
     default_suite = "moving_square"
+    has_walls = True
 
     def __init__(self, **overrides) -> None:
         super().__init__(**overrides)

@@ -48,7 +48,7 @@ def outward_normal(lxx, lxy, lyy, gx, gy):
 #: the last lets LLVM vectorise the sums; without it the droplet step took 41 instead of 29 ms).
 #: With "reassoc", freshly compiled code and the code numba loads from its cache differ at
 #: round-off, so the command line compiles in a child process first and every run loads the
-#: cached code (shiftbench.runner.prime_cache): all invocations then agree bit for bit.
+#: cached code (shiftbench.priming.prime_cache): all invocations then agree bit for bit.
 FAST = {"arcp", "contract", "reassoc", "nsz"}
 
 

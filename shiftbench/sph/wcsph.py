@@ -44,8 +44,8 @@ def density_of(p, rho0, c0, tait):
 
 
 @njit(cache=True, parallel=True)
-def _wall_extrapolation(data, p, period, wx, wy, fptr, fidx, gx, gy, wvel, no_slip, clip_negative,
-                        h, c0, rho0, tait, wp, wrho, wvvisc):
+def _wall_extrapolation(data, p, period, wx, wy, fptr, fidx, gx, gy, wvel, model, wp, wrho,
+                        wvvisc):
     """Adami, Hu & Adams (JCP 231, 2012) Eqs. 22, 27: for every wall particle w, from the
     fluid f within 2h,
 
@@ -53,7 +53,9 @@ def _wall_extrapolation(data, p, period, wx, wy, fptr, fidx, gx, gy, wvel, no_sl
         v~_w = sum_f v_f W_wf / sum_f W_wf,   viscous velocity 2 v_wall - v~_w (no-slip)
 
     (gx, gy: g - a_w per wall particle), rho_w by the inverse EOS. A wall particle with no
-    fluid near has p_w = 0 and the wall's velocity (docs/equations.md §9)."""
+    fluid near has p_w = 0 and the wall's velocity (docs/equations.md §9). ``model``:
+    (no_slip, clip_negative, h, c0, rho0, tait), settled at WCSPH.setup."""
+    no_slip, clip_negative, h, c0, rho0, tait = model
     x, y, u, v, rho = data[0], data[1], data[2], data[3], data[4]
     px, py, ipx, ipy = kernels.period_terms(period)
     for w in prange(wx.shape[0]):
@@ -94,12 +96,13 @@ def _wall_extrapolation(data, p, period, wx, wy, fptr, fidx, gx, gy, wvel, no_sl
 
 
 @njit(cache=True, parallel=True)
-def _wall_forces(data, mass, p, period, wx, wy, wvol, fptr, fidx, wp, wrho, wvvisc, viscous, h,
-                 visc, morris_nu, approaching_only, fp, fv):
+def _wall_forces(data, mass, p, period, wx, wy, wvol, fptr, fidx, wp, wrho, wvvisc, model, fp, fv):
     """Force [N/m] of the fluid on each wall particle, pressure part into fp (2, Nw) and
     viscous part into fv: minus the wall terms of the fluid's momentum equation times m_f
     (docs/equations.md §9), summed over the fluid within 2h of each wall particle; p: the
-    fluid pressure (N,) as the solver uses it."""
+    fluid pressure (N,) as the solver uses it; ``model``: :meth:`WCSPH.rate_model`."""
+    h, c0, rho0, alpha, _, approaching_only, morris_nu, viscous = model
+    visc = alpha * h * c0 * rho0
     x, y, u, v, rho = data[0], data[1], data[2], data[3], data[4]
     px, py, ipx, ipy = kernels.period_terms(period)
     eta2 = 0.01 * h * h
@@ -581,7 +584,8 @@ class WCSPH(Solver):
         self._k = np.empty_like(state.data)
         self._p = np.empty(n)
         self._vol = np.empty(n)
-        #: wall seconds per phase, summed over the run (the runner puts them in the summary)
+        #: wall seconds per phase, summed over the run (phase_timings() reports them)
+        self._step_s = 0.0
         self.timings = {"neighbor_search": 0.0, "density_gradient_pass": 0.0, "rate_pass": 0.0}
         self._grho = np.empty((2, n))
         self._p_background = self.background_pressure * case.rho0 * case.c0 ** 2
@@ -599,6 +603,9 @@ class WCSPH(Solver):
             raise ParameterError(f"{case.name}.wall_slip must be no_slip or free_slip; "
                                  f"got {self._slip!r}")
         self._rate_model = self.rate_model()
+        self._tait = self.eos == "tait"
+        self._wall_model = (self._slip == "no_slip", self.wall_pressure == "non_negative",
+                            float(self.h), float(self.c0), float(self.rho0), self._tait)
         from shiftbench.api import Case
         self._moving = type(case).wall_motion is not Case.wall_motion
         self._returned = 0  # particles put back out of a wall since the last diagnostics()
@@ -628,6 +635,16 @@ class WCSPH(Solver):
 
     def rhs_evaluations(self) -> int:
         return 4
+
+    def phase_timings(self) -> dict[str, float]:
+        """The pair passes' wall seconds (neighbour search, density gradient, rates, the
+        wall extrapolation and auxiliary passes where they run) and the rest of the steps
+        (rk4_update: the stage updates and the wall return)."""
+        return {**self.timings, "rk4_update": self._step_s - sum(self.timings.values())}
+
+    def neighbor_stats(self) -> dict[str, int]:
+        nl = self.nlist
+        return {"pairs_listed": nl.n_pairs, "builds": nl.builds} if nl.ptr is not None else {}
 
     def neighbors(self, state):
         return self.nlist.update(state.pos, state.walls)
@@ -663,19 +680,14 @@ class WCSPH(Solver):
         if w is None:
             return {}
         nl = self.nlist.update(state.pos, w)
-        tait = self.eos == "tait"
         p = self._p
         p[:] = self._eos.pressure(state.data[4])  # no pair pass
-        no_slip = self._slip == "no_slip"
         _wall_extrapolation(state.data, p, nl.period, w.pos[0], w.pos[1], nl.fluid_ptr,
-                            nl.fluid_idx, self._g_wall[0], self._g_wall[1], w.vel, no_slip,
-                            self.wall_pressure == "non_negative", self.h, self.c0, self.rho0, tait,
-                            w.p, w.rho, w.vvisc)
+                            nl.fluid_idx, self._g_wall[0], self._g_wall[1], w.vel,
+                            self._wall_model, w.p, w.rho, w.vvisc)
         fp, fv = np.empty((2, w.n)), np.empty((2, w.n))
         _wall_forces(state.data, state.mass, p, nl.period, w.pos[0], w.pos[1], w.vol,
-                     nl.fluid_ptr, nl.fluid_idx, w.p, w.rho, w.vvisc, no_slip, self.h,
-                     self._alpha * self.h * self.c0 * self.rho0, self._morris_nu,
-                     self._monaghan, fp, fv)
+                     nl.fluid_ptr, nl.fluid_idx, w.p, w.rho, w.vvisc, self._rate_model, fp, fv)
         nb = len(w.bodies)
         sums = [np.bincount(w.body, weights=a, minlength=nb) for a in (*fp, *fv)]
         return {name: (float(sums[0][b] + sums[2][b]), float(sums[1][b] + sums[3][b]),
@@ -708,8 +720,7 @@ class WCSPH(Solver):
         self.nlist.wrap(data[0:2])
         nl = self.nlist.update(data[0:2], w)
         t1 = perf_counter()
-        tait = self.eos == "tait"
-        _pressure_and_volume(data, mass, self.c0, self.rho0, tait, self._eos.p_min, self._p,
+        _pressure_and_volume(data, mass, self.c0, self.rho0, self._tait, self._eos.p_min, self._p,
                              self._vol)
         if not self._reuse_gradient:  # density_gradient = first_stage skips stages 2-4
             _density_gradient(data, self._vol, nl.ptr, nl.idx, nl.period, self.h, self._grho)
@@ -724,8 +735,7 @@ class WCSPH(Solver):
         if w is not None:
             _wall_extrapolation(data, self._p, nl.period, w.pos[0], w.pos[1], nl.fluid_ptr,
                                 nl.fluid_idx, self._g_wall[0], self._g_wall[1], w.vel,
-                                self._slip == "no_slip", self.wall_pressure == "non_negative",
-                                self.h, self.c0, self.rho0, tait, w.p, w.rho, w.vvisc)
+                                self._wall_model, w.p, w.rho, w.vvisc)
             wall = (w.p, w.rho, w.vel, w.vvisc)
         else:
             wall = None
@@ -746,6 +756,7 @@ class WCSPH(Solver):
 
     def step(self, state, dt: float) -> None:
         """One classical RK4 step of size dt [s], in place."""
+        start = perf_counter()
         y0, ys, acc, k = self._y0, self._ys, self._acc, self._k
         t = self.t
         y0[:] = state.data
@@ -769,6 +780,7 @@ class WCSPH(Solver):
             nl = self.nlist.update(state.pos, self.walls)
             self._returned += return_from_walls(state.data, nl, self.walls, self._exposed,
                                                 returned=self._returned_flags)
+        self._step_s += perf_counter() - start
 
 
 @hookimpl

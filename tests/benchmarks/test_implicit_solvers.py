@@ -13,7 +13,8 @@ import scipy.sparse.linalg as spla
 
 from shiftbench import implicit
 from shiftbench.registry import load
-from shiftbench.runner import RunSpec, Simulation, build_components
+from shiftbench.simulation import Simulation
+from shiftbench.spec import RunSpec, build_components
 
 REGISTRY = load()
 SIZES = {"8k": 0.02, "31k": 0.01}

@@ -8,7 +8,8 @@ import pytest
 from shiftbench.api import ShiftContext
 from shiftbench.neighbors import NeighborList, count_within
 from shiftbench.registry import load
-from shiftbench.runner import RunSpec, Simulation, build_components
+from shiftbench.simulation import Simulation
+from shiftbench.spec import RunSpec, build_components
 
 REGISTRY = load()
 SIZES = {"8k": 0.02, "31k": 0.01}

@@ -18,7 +18,8 @@ CHILD = r"""
 import json, sys, time
 import numba
 from shiftbench import registry
-from shiftbench.runner import RunSpec, Simulation, build_components, warm_up
+from shiftbench.simulation import Simulation, warm_up
+from shiftbench.spec import RunSpec, build_components
 dx, steps, shifter = float(sys.argv[1]), int(sys.argv[2]), sys.argv[3]
 reg = registry.load()
 spec = RunSpec("oscillating_droplet", shifter, case_params={"dx": dx})

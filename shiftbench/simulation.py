@@ -1,0 +1,258 @@
+"""The time loop: case + solver + shifter on one particle state, one timed step at a time.
+
+Timing: ``wall_s``/``cpu_s`` cover the time steps (solver + shifting) and nothing else;
+``shift_wall_s`` is the shifting part (free-surface detection included, since only shifters
+ask for it). Numba compiles in :func:`warm_up` on a tiny copy of the case, untimed.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+from numba import njit, prange
+
+from shiftbench.api import Diverged, ShiftContext
+from shiftbench.neighbors import count_within
+from shiftbench.sph.field_correction import taylor_correct
+
+#: a sample instant counts as reached when closer than this fraction of a step
+_REACHED = 1e-6
+
+
+def reading_instants(case) -> tuple[float, ...]:
+    """The instants the case's accuracy table reads (sampled exactly)."""
+    return tuple(r.t for r in type(case).readings if r.t is not None)
+
+
+@njit(cache=True, parallel=True)
+def _count_non_finite(a):
+    """Number of NaN/Inf entries of a 2D array (one parallel pass, no temporaries)."""
+    bad = 0
+    for i in prange(a.shape[1]):
+        for r in range(a.shape[0]):
+            bad += not math.isfinite(a[r, i])
+    return bad
+
+
+@njit(cache=True, parallel=True)
+def _displacement_stats(dr):
+    """(non-finite entries, particles moved, max |dr|^2) of a (2, N) displacement."""
+    bad = 0
+    moved = 0
+    most = 0.0
+    for i in prange(dr.shape[1]):
+        m2 = dr[0, i] * dr[0, i] + dr[1, i] * dr[1, i]
+        bad += not math.isfinite(m2)
+        moved += m2 > 0.0
+        most = max(most, m2)
+    return bad, moved, most
+
+
+def sample_times(t_end: float, sample_dt: float, instants) -> np.ndarray:
+    """0, every sample_dt, the case's instants inside the run, and t_end (sorted, unique)."""
+    n = int(math.floor(t_end / sample_dt + 1e-9))
+    regular = np.arange(n + 1) * sample_dt
+    extra = [t for t in instants if 0.0 < t < t_end]
+    times = np.unique(np.round(np.concatenate([regular, extra, [t_end]]), 12))
+    return times[times <= t_end]
+
+
+def checked_state(case, state):
+    """The state a case built, checked before any compiled code sees it: data (5, N) and
+    mass (N,) finite float64 (made contiguous), masses and densities > 0, N >= 1; a
+    ValueError naming the case otherwise (a wrong shape would crash compiled code)."""
+    from shiftbench.api import ParticleState
+    where = f"{case.name}.build()"
+    if not isinstance(state, ParticleState):
+        raise ValueError(f"{where} returned {type(state).__name__}, not a ParticleState")
+    data, mass = np.asarray(state.data), np.asarray(state.mass)
+    if data.ndim != 2 or data.shape[0] != 5 or data.shape[1] < 1:
+        raise ValueError(f"{where}: data has shape {data.shape}, expected (5, N) with N >= 1 "
+                         "(rows x, y, u, v, rho)")
+    if mass.shape != (data.shape[1],):
+        raise ValueError(f"{where}: mass has shape {mass.shape}, expected ({data.shape[1]},)")
+    for name, a in (("data", data), ("mass", mass)):
+        if not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
+            raise ValueError(f"{where}: {name} holds {a.dtype}, expected float64")
+    state.data = np.ascontiguousarray(data, dtype=np.float64)
+    state.mass = np.ascontiguousarray(mass, dtype=np.float64)
+    if not (np.isfinite(state.data).all() and np.isfinite(state.mass).all()):
+        raise ValueError(f"{where}: the initial state holds NaN or Inf")
+    if (state.mass <= 0).any() or (state.data[4] <= 0).any():
+        raise ValueError(f"{where}: masses and densities must be > 0")
+    return state
+
+
+class Simulation:
+    """Case + solver + shifter on one particle state; advance() is one timed step."""
+
+    def __init__(self, case, solver, shifter) -> None:
+        self.case, self.solver, self.shifter = case, solver, shifter
+        self.state = checked_state(case, case.build(solver.equation_of_state(case)))
+        solver.setup(case, self.state)
+        shifter.setup(case, solver)
+        self.dt = solver.time_step()
+        self.t, self.step = 0.0, 0
+        self.wall_s = self.cpu_s = self.shift_wall_s = 0.0
+        self.last = None            # last ShiftResult
+        self.moved_fraction = 0.0   # share of particles moved in the last step
+        self.max_shift = 0.0        # max |dr| of the last step [m]
+        self.moved_sum = 0.0        # sum of moved fractions since the last sample
+        self.moved_max = 0.0        # their largest
+        self.extra_stats: dict[str, list[float]] = {}  # shifter extra: [sum, max] since then
+        self.wall_limited_sum = 0.0  # same, of shares the solver's wall guard restricted
+        self.steps_since_sample = 0
+        self.shift_phases: dict[str, float] = {}  # ShiftContext timers summed over the run
+        self.neighbors_2h: list[float] = []       # mean neighbours within 2h, at each sample
+
+    def context(self, dt: float) -> ShiftContext:
+        """What a shifter sees at the current state: the solver's neighbour list and the
+        case's h, dx, c0, rho0 and reference velocity (the one place it is built)."""
+        case = self.case
+        return ShiftContext(self.state, self.solver.neighbors(self.state), h=case.h, dx=case.dx,
+                            dt=dt, t=self.t, step=self.step, c0=case.c0, rho0=case.rho0,
+                            u_ref=case.U)
+
+    def advance(self, dt: float) -> None:
+        state = self.state
+        w0, c0 = time.perf_counter(), time.process_time()
+        self.solver.step(state, dt)
+        self.t += dt
+        self.step += 1
+        if _count_non_finite(state.data):
+            raise Diverged("non-finite particle data after the solver step")
+        w1 = time.perf_counter()
+        ctx = self.context(dt)
+        res = self.shifter.shift(state, ctx)
+        moved, max_shift, limited = 0, 0.0, 0
+        if res.displacement is not None:
+            dr = res.displacement
+            if not isinstance(dr, np.ndarray) or dr.shape != state.pos.shape:
+                raise ValueError(f"shifter {self.shifter.name} returned a displacement of shape "
+                                 f"{getattr(dr, 'shape', type(dr).__name__)}, expected {state.pos.shape}")
+            dr = np.ascontiguousarray(dr, dtype=np.float64)
+            bad, moved, max2 = _displacement_stats(dr)
+            if bad:
+                raise ValueError(f"shifter {self.shifter.name} returned a non-finite displacement")
+            max_shift = math.sqrt(max2)
+            limited = self.solver.limit_shift(state, ctx.neighbors, dr)
+            if res.correct_fields:
+                taylor_correct(state, ctx, dr)
+            state.data[0:2] += dr
+            ctx.neighbors.wrap(state.data[0:2])
+        w2 = time.perf_counter()
+        for phase, seconds in ctx.timings.items():
+            self.shift_phases[phase] = self.shift_phases.get(phase, 0.0) + seconds
+        self.wall_s += w2 - w0
+        self.shift_wall_s += w2 - w1
+        self.cpu_s += time.process_time() - c0
+        self.last = res
+        self.moved_fraction = moved / state.n
+        self.max_shift = max_shift
+        self.moved_sum += self.moved_fraction
+        self.moved_max = max(self.moved_max, self.moved_fraction)
+        for key, value in res.extra.items():
+            stat = self.extra_stats.setdefault(key, [0.0, -math.inf])
+            stat[0] += value
+            stat[1] = max(stat[1], value)
+        self.wall_limited_sum += limited / state.n
+        self.steps_since_sample += 1
+
+    def advance_to(self, target: float, on_step=None) -> None:
+        """Step until t = target [s] exactly (the last step is shortened to land on it)."""
+        while target - self.t > _REACHED * self.dt:
+            t_before = self.t
+            self.advance(min(self.dt, target - self.t))
+            if on_step is not None:
+                on_step(self.t - t_before)
+        self.t = float(target)  # snap away round-off so sample times are exact
+
+    def body_forces(self) -> dict[str, float]:
+        """The fluid's force on each wall body [N/m] as columns force_x_BODY, force_y_BODY
+        (pressure + viscous) and pressure_force_x_BODY, ...; also left in
+        state.walls.force = {body: (F_x, F_y, F_x pressure, F_y pressure)} for the case's
+        measure(). Nothing for a case without walls."""
+        walls = self.state.walls
+        if walls is None:
+            return {}
+        walls.force = self.solver.body_forces(self.state)
+        row = {}
+        for body, (fx, fy, px, py) in walls.force.items():
+            row.update({f"force_x_{body}": fx, f"force_y_{body}": fy,
+                        f"pressure_force_x_{body}": px, f"pressure_force_y_{body}": py})
+        return row
+
+    def diagnostics(self) -> dict[str, float]:
+        """Shifter and distribution diagnostics at the current step (a table row's part)."""
+        state, h = self.state, self.case.h
+        ctx = self.context(self.dt)
+        nl, surface = ctx.neighbors, ctx.surface()
+        self._sample_surface = surface
+        self.neighbors_2h.append(count_within(state.data[0], state.data[1], nl.ptr, nl.idx,
+                                              nl.period, 2.0 * h) / state.n)
+        hg = h * np.hypot(surface.gradc[0], surface.gradc[1])
+        not_fs = ~surface.free_surface
+        deep = not_fs & ~surface.near
+        res = self.last
+        row = {
+            "flagged_fraction": self.moved_fraction,
+            "flagged_fraction_mean": self.moved_sum / max(self.steps_since_sample, 1),
+            "max_shift_over_dx": self.max_shift / self.case.dx,
+            # over non-free-surface particles (the NIIPS active set) and over those deeper than 2h
+            "linf_h_gradc": _max(hg[not_fs]),
+            "linf_h_gradc_interior": _max(hg[deep]),
+            "mean_h_gradc_interior": float(hg[deep].mean()) if deep.any() else float("nan"),
+            "free_surface_fraction": float(surface.free_surface.mean()),
+            "shift_iterations": res.iterations if res else 0,
+            "system_size": res.system_size if res else 0,
+            "residual": res.residual if res else 0.0,
+        }
+        if state.walls is not None:
+            row["wall_limited_fraction_mean"] = (self.wall_limited_sum
+                                                 / max(self.steps_since_sample, 1))
+        row.update(self.solver.diagnostics())
+        row["flagged_fraction_max"] = self.moved_max
+        if res:
+            row.update({f"shift_{k}": float(v) for k, v in res.extra.items()})
+        steps = max(self.steps_since_sample, 1)
+        for key, (total, most) in self.extra_stats.items():  # over every step, not the sample's
+            row[f"shift_{key}_mean"] = total / steps
+            row[f"shift_{key}_max"] = most
+        self.moved_sum, self.wall_limited_sum, self.steps_since_sample = 0.0, 0.0, 0
+        self.moved_max, self.extra_stats = 0.0, {}
+        return row
+
+    def snapshot(self) -> dict[str, np.ndarray]:
+        """Compact particle picture at the last sample (call after diagnostics())."""
+        d, surface = self.state.data, self._sample_surface
+        dr = self.last.displacement if self.last is not None else None
+        moved = (dr != 0.0).any(axis=0) if dr is not None else np.zeros(self.state.n, bool)
+        out = {"x": d[0].astype(np.float32), "y": d[1].astype(np.float32),
+               "speed": np.hypot(d[2], d[3]).astype(np.float32),
+               "free_surface": surface.free_surface.copy(), "near_surface": surface.near.copy(),
+               "moved": moved}
+        if self.state.walls is not None:
+            out["wall_x"] = self.state.walls.pos[0].astype(np.float32)
+            out["wall_y"] = self.state.walls.pos[1].astype(np.float32)
+        return out
+
+    def finite(self) -> bool:
+        return bool(np.isfinite(self.state.data).all())
+
+
+def _max(values: np.ndarray) -> float:
+    return float(values.max()) if values.size else float("nan")
+
+
+def warm_up(case, solver, shifter, steps: int = 3) -> float:
+    """Run a few steps (and one sample) on a tiny copy so numba compiles; returns seconds."""
+    t0 = time.perf_counter()
+    tiny = case.warmup_copy()
+    sim = Simulation(tiny, type(solver)(**solver.params), type(shifter)(**shifter.params))
+    for _ in range(steps):
+        sim.advance(sim.dt)
+    sim.body_forces()
+    tiny.measure(sim.state, sim.t)
+    sim.diagnostics()
+    return time.perf_counter() - t0
