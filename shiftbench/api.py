@@ -375,7 +375,8 @@ class Metric:
     axes; ``group`` names the time-series figure the metric is drawn in (metrics of one
     group share a figure and should share a unit); ``relative`` marks a fraction shown in
     per cent; ``lower_is_better`` is None for quantities without a direction (a semi-axis);
-    ``windowed`` marks an average over a time window, NaN before the window begins.
+    ``windowed`` marks an average over a time window, NaN before the window begins;
+    ``smooth`` (samples) marks a noisy signal, drawn raw and light with its running mean.
     """
 
     name: str
@@ -386,6 +387,8 @@ class Metric:
     relative: bool = False
     lower_is_better: bool | None = True
     windowed: bool = False
+    #: a noisy signal: the figures draw it light and a running mean over this many samples
+    smooth: int | None = None
 
 
 @dataclass(frozen=True)
@@ -447,6 +450,10 @@ class Case(Component):
     metrics: ClassVar[tuple[Metric, ...]] = ()
     #: the accuracy table's columns; empty: every numeric metric at the end of the run
     readings: ClassVar[tuple[Reading, ...]] = ()
+    #: the one to three readings that judge a shifting method on this case, for the
+    #: scorecard (each a declared metric with a direction: ranked by magnitude where lower is
+    #: better); empty: the case is left out of the scorecard
+    headlines: ClassVar[tuple[Reading, ...]] = ()
     #: the readings ``shiftbench run`` prints after each run (metric names; default the first 3)
     summary: ClassVar[tuple[str, ...]] = ()
     #: comparisons with a reference method, added as columns of the accuracy table

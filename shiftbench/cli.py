@@ -71,6 +71,8 @@ def _parser() -> argparse.ArgumentParser:
                      help="method the report divides CPU times by (default: the no-op shifter)")
     run.add_argument("--timeout", type=float, metavar="SECONDS",
                      help="wall-clock limit per run; a run over it is recorded as 'timeout'")
+    run.add_argument("--vtk", action="store_true",
+                     help="also write the particle snapshots as VTK files (OUTPUT/vtk, ParaView)")
 
     su = add("suite", help="run a suite (built-in name or TOML run file), then report")
     su.add_argument("suite", nargs="?",
@@ -94,6 +96,8 @@ def _parser() -> argparse.ArgumentParser:
     su.add_argument("--output", help="output folder (default shiftbench-results/SUITE-PROFILE)")
     su.add_argument("--force", action="store_true", help="rerun runs that are already complete")
     su.add_argument("--no-report", action="store_true", help="do not write DIR/report")
+    su.add_argument("--vtk", action="store_true",
+                    help="also write the particle snapshots as VTK files (DIR/vtk, ParaView)")
     su.add_argument("--allow-many", action="store_true",
                     help="run suites of more than 500 runs")
     su.add_argument("--quiet", action="store_true", help="no progress bar or run lines")
@@ -123,11 +127,21 @@ def _parser() -> argparse.ArgumentParser:
     cac.add_argument("action", nargs="?", choices=("show", "clear"), default="show",
                      help="show (default) or clear: delete every compiled entry")
 
+    exp = add("export", help="particle snapshots of a results folder as VTK files (ParaView)")
+    exp.add_argument("results", help="folder with snapshots/ (a run's or a suite's output)")
+    exp.add_argument("--vtk", action="store_true", required=True,
+                     help="VTU point files, one per run and instant, and a .pvd series per run")
+    exp.add_argument("--output", help="where to write them (default RESULTS/vtk)")
+
     rep = add("report", help="tables and figures from a results folder")
     rep.add_argument("results", help="folder with timeseries.parquet and summary.parquet")
     rep.add_argument("--output", help="report folder (default RESULTS/report)")
     rep.add_argument("--baseline", metavar="LABEL",
                      help="method relative CPU times divide by (default: as the runs declared)")
+    rep.add_argument("--particle-field", action="append", default=[], metavar="FIELD",
+                     choices=("speed", "p", "shift"),
+                     help="also draw the particles coloured by this field (speed, p, shift); "
+                          "repeat for several")
     return p
 
 
@@ -422,7 +436,28 @@ def _cmd_run(args, registry) -> int:
              timeout=args.timeout)
     if not args.quiet:
         print(f"tables written to {out}/ ({results.TIMESERIES}, {results.SUMMARY}, {results.META})")
+    if args.vtk:
+        _vtk(out, out / "vtk", args.quiet)
     return _incomplete(registry, specs, out)
+
+
+def _vtk(src: Path, out: Path, quiet: bool = False) -> int:
+    from shiftbench.export import export_vtk
+    series = export_vtk(src, out)
+    if not quiet:
+        print(f"{len(series)} VTK time series (.pvd) written to {out}/" if series else
+              f"no particle snapshots in {src}/{results.SNAPSHOTS}: no VTK files written")
+    return len(series)
+
+
+def _cmd_export(args, registry) -> int:
+    src = Path(args.results)
+    if not (src / results.SNAPSHOTS).is_dir():
+        raise UsageError(f"'{src}' holds no particle snapshots (no {results.SNAPSHOTS}/ folder)")
+    out = _output(args.output) if args.output is not None else src / "vtk"
+    _writable(out)
+    _vtk(src, out)
+    return 0
 
 
 def _cmd_suite(args, registry) -> int:
@@ -483,6 +518,8 @@ def _cmd_suite(args, registry) -> int:
                              " ".join(["shiftbench", *sys.argv[1:]]), baseline, note=_warn)
         if not args.quiet:
             print(f"report written to {where}/")
+    if args.vtk:
+        _vtk(out, out / "vtk", args.quiet)
     if backend == "slurm" and not args.status:  # detached jobs may still be running
         return 0
     return _incomplete(registry, specs, out)
@@ -546,7 +583,7 @@ def _cmd_report(args, registry) -> int:
     out = _output(args.output) if args.output is not None else src / "report"
     _writable(out)
     where = report.build(src, out, registry, " ".join(["shiftbench", *sys.argv[1:]]),
-                         args.baseline, note=_warn)
+                         args.baseline, note=_warn, particle_fields=args.particle_field)
     print(f"report written to {where}/")
     return 0
 
@@ -571,7 +608,7 @@ def main(argv: list[str] | None = None) -> int:
                           file=sys.stderr)
         commands = {"list": _cmd_list, "run": _cmd_run, "suite": _cmd_suite,
                     "check-plugin": _cmd_check_plugin, "report": _cmd_report,
-                    "collect": _cmd_collect, "cache": _cmd_cache}
+                    "collect": _cmd_collect, "cache": _cmd_cache, "export": _cmd_export}
         return commands[args.command](args, registry)
     except (UsageError, ParameterError) as exc:
         print(f"shiftbench: error: {exc}", file=sys.stderr)

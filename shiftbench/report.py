@@ -20,9 +20,8 @@ import pandas as pd
 
 from shiftbench import results
 from shiftbench.api import Case, Metric, Reading, Shifter
-from shiftbench.schema import DIAGNOSTICS, IDENT
+from shiftbench.schema import DIAGNOSTICS, IDENT, RELATIVE_CPU
 
-RELATIVE_CPU = "relative_cpu"
 LINESTYLES = ("-", "--", ":", "-.")
 
 
@@ -108,6 +107,10 @@ class CaseReport:
     baseline: str | None = None
     figures: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
+    #: the accuracy table, once the case's part of the report is written
+    accuracy: pd.DataFrame | None = None
+    #: particle figures coloured by these fields besides the surface class (PARTICLE_FIELDS)
+    particle_fields: tuple[str, ...] = ()
 
     @property
     def declared(self) -> type[Case]:
@@ -142,20 +145,9 @@ class CaseReport:
         return results.load_snapshot(self.results_dir, run_id, t,
                                      attempt if isinstance(attempt, str) else None)
 
-    def colors(self) -> dict[str, str]:
-        """One colour per curve, the same in every figure of the case."""
-        import matplotlib
-        cmap = matplotlib.colormaps["tab10"]
-        return {c: cmap(k % 10) for k, c in enumerate(dict.fromkeys(self.sm["curve"]))}
-
-    def curves(self) -> list[tuple[str, pd.DataFrame]]:
-        """(curve, rows sorted by t) of the first repetition of every curve."""
-        out, seen = [], set()
-        for _, s in self.sm.iterrows():
-            if s["curve"] not in seen:
-                seen.add(s["curve"])
-                out.append((s["curve"], self.ts[self.ts["run_id"] == s["run_id"]].sort_values("t")))
-        return out
+    def colors(self) -> dict[str, tuple]:
+        """One colour per method label, the same in every figure of the report."""
+        return method_colors(self.sm["label"])
 
     def save(self, fig, name: str) -> str:
         """Write fig as name.png and name.pdf into the report folder and close it."""
@@ -442,54 +434,95 @@ def _slug(text: str) -> str:
 
 
 def _mark_instants(ax, instants) -> None:
-    """Dotted vertical lines at the instants the tables read, labelled at the top."""
+    """Dotted vertical lines at the instants the tables read (named once, in the legend)."""
     lo, hi = ax.get_xlim()
     for t in instants:
         if lo <= t <= hi:
             ax.axvline(t, color="0.4", lw=0.8, ls=":")
-            right = t > lo + 0.85 * (hi - lo)  # keep the label inside the axes
-            ax.annotate(f"t = {t:g} s (table)", (t, 1.0), xycoords=("data", "axes fraction"),
-                        xytext=(-2 if right else 2, -10), textcoords="offset points",
-                        ha="right" if right else "left", fontsize=7, color="0.3")
+
+
+def _short(doc: str, limit: int = 48) -> str:
+    """The start of a metric's doc, for an axis label."""
+    text = doc.split(";")[0].split(" (")[0].strip()
+    return text if len(text) <= limit else text[:limit - 1].rstrip() + "…"
+
+
+def _axis_label(m: Metric) -> str:
+    unit = "%" if m.relative else m.unit
+    return f"{_short(m.doc) or m.name}" + (f" [{unit}]" if unit not in ("-", "") else "")
+
+
+def _running_mean(values: np.ndarray, window: int) -> np.ndarray:
+    return pd.Series(values).rolling(window, center=True, min_periods=1).mean().to_numpy()
+
+
+def method_colors(labels) -> dict[str, tuple]:
+    """One colour per method label, the same in every figure of a report."""
+    import matplotlib
+    cmap = matplotlib.colormaps["tab10"]
+    return {label: cmap(k % 10) for k, label in enumerate(dict.fromkeys(labels))}
 
 
 def timeseries_figures(cr: CaseReport) -> None:
-    """One figure per group of metrics: every method's curve, the exact curve in the same
-    axes, the instants the accuracy table reads marked. Legends sit outside the axes."""
+    """One figure per group of metrics: a row per metric (its doc and unit on the axis), a
+    column per resolution, one colour per method everywhere; the exact or reference curve in
+    the same axes; a noisy signal (Metric.smooth) drawn light with its running mean; the
+    instants the accuracy table reads dotted."""
     from matplotlib.lines import Line2D
     plt = _plt()
-    colors, curves = cr.colors(), cr.curves()
+    colors = method_colors(cr.sm["label"])
     instants = sorted({r.t for r in cr.readings() if r.t is not None})
+    resolutions = sorted(cr.sm["dx"].unique(), reverse=True)
+    runs = {}  # (dx, label) -> rows of its first repetition
+    for _, srow in cr.sm.iterrows():
+        runs.setdefault((srow["dx"], srow["label"]),
+                        cr.ts[cr.ts["run_id"] == srow["run_id"]].sort_values("t"))
     for group, metrics in _groups(cr).items():
-        relative = all(m.relative for m in metrics)
-        scale = 100.0 if relative else 1.0
-        fig, ax = plt.subplots(figsize=(9.5, 4.6), layout="constrained")
-        drew_exact = None
-        for k, m in enumerate(metrics):
-            style = LINESTYLES[k % len(LINESTYLES)]
+        nrow, ncol = len(metrics), len(resolutions)
+        fig, axes = plt.subplots(nrow, ncol, figsize=(max(8.5, 2.0 + 4.2 * ncol), 0.8 + 2.9 * nrow),
+                                 squeeze=False, sharex=True, sharey="row", layout="constrained")
+        drew_exact = smoothed = False
+        for row, m in enumerate(metrics):
+            scale = 100.0 if m.relative else 1.0
             exact = m.exact if m.exact and m.exact in cr.ts.columns else None
-            if exact is not None:  # the exact curve from the longest run
-                _, g = max(curves, key=lambda c: c[1]["t"].max())
-                ax.plot(g["t"], scale * g[exact], color="k", lw=2.6, alpha=0.3, ls=style)
-                # measured data are a reference, not an exact solution: say which
-                drew_exact = "reference" if "reference" in exact else "exact"
-            for curve, g in curves:
-                if m.name in g.columns:
-                    ax.plot(g["t"], scale * g[m.name], color=colors[curve], lw=1.0, ls=style)
-        units = {("%" if m.relative else m.unit) for m in metrics}
-        unit = units.pop() if len(units) == 1 else "mixed units"
-        ylabel = (metrics[0].name if len(metrics) == 1 else group) + (
-            f" [{unit}]" if unit not in ("-", "") else " [-]")
-        ax.set(xlabel="t [s]", ylabel=ylabel, title=f"{cr.case}: {group}")
-        if any(m.relative and m.lower_is_better for m in metrics):
-            ax.axhline(0.0, color="k", lw=0.5)
-        _mark_instants(ax, instants)
-        handles = [Line2D([], [], color=colors[c], lw=1.5, label=c) for c, _ in curves]
-        if len(metrics) > 1:
-            handles += [Line2D([], [], color="0.3", ls=LINESTYLES[k % 4], label=m.name)
-                        for k, m in enumerate(metrics)]
+            for col, dx in enumerate(resolutions):
+                ax = axes[row, col]
+                here = [(lab, g) for (d, lab), g in runs.items() if d == dx and m.name in g]
+                if exact is not None and here:  # from the longest run at this dx
+                    g = max((g for _, g in here), key=lambda g: g["t"].max())
+                    ax.plot(g["t"], scale * g[exact], color="k", lw=2.6, alpha=0.3)
+                    drew_exact = "reference" if "reference" in exact else "exact"
+                for lab, g in here:
+                    y = scale * g[m.name].to_numpy(dtype=float)
+                    if m.smooth and len(y) > m.smooth:
+                        ax.plot(g["t"], y, color=colors[lab], lw=0.6, alpha=0.25)
+                        y = _running_mean(y, m.smooth)
+                        smoothed = True
+                    ax.plot(g["t"], y, color=colors[lab], lw=1.1)
+                if m.relative and m.lower_is_better:
+                    ax.axhline(0.0, color="k", lw=0.5)
+                _mark_instants(ax, instants)
+                if row == 0:
+                    ax.set_title(f"dx = {dx:g} m" if ncol > 1 else "", fontsize=9)
+                if col == 0:
+                    ax.set_ylabel(_axis_label(m), fontsize=8)
+                if row == nrow - 1:
+                    ax.set_xlabel("t [s]")
+            if nrow > 1:
+                axes[row, -1].annotate(m.name, (1.0, 1.0), xycoords="axes fraction",
+                                       xytext=(-3, -3), textcoords="offset points", ha="right",
+                                       va="top", fontsize=7, color="0.35")
+        fig.suptitle(f"{cr.case}: {group}", fontsize=10, x=0.02, ha="left")
+        labels = list(dict.fromkeys(lab for (_, lab) in runs))
+        handles = [Line2D([], [], color=colors[lab], lw=1.5, label=lab) for lab in labels]
         if drew_exact:
             handles.append(Line2D([], [], color="k", lw=2.6, alpha=0.3, label=drew_exact))
+        if smoothed:
+            handles.append(Line2D([], [], color="0.5", lw=0.6, alpha=0.4,
+                                  label="raw samples (bold: running mean)"))
+        if instants:
+            handles.append(Line2D([], [], color="0.4", lw=0.8, ls=":", label="read by the tables: "
+                                  + ", ".join(f"{t:g} s" for t in instants)))
         fig.legend(handles=handles, loc="outside right upper", fontsize=7, frameon=False)
         cr.save(fig, f"timeseries_{_slug(group)}")
 
@@ -523,9 +556,11 @@ def particle_figures(cr: CaseReport) -> None:
                         break
             if not panels:
                 continue
-            xs = np.concatenate([p[2][k] for p in panels for k in ("x", "wall_x") if k in p[2]])
-            ys = np.concatenate([p[2][k] for p in panels for k in ("y", "wall_y") if k in p[2]])
-            pad = 2.0 * dx
+            # the fluid's extent and a margin: walls beyond it (a tall closed tank) would
+            # shrink the particles to dots
+            xs = np.concatenate([p[2]["x"] for p in panels])
+            ys = np.concatenate([p[2]["y"] for p in panels])
+            pad = max(4.0 * dx, 0.03 * max(np.ptp(xs), np.ptp(ys)))
             xlim, ylim = (xs.min() - pad, xs.max() + pad), (ys.min() - pad, ys.max() + pad)
             case = cr.instance(panels[0][1])
             window = case.snapshot_window(t) if case is not None else None
@@ -572,6 +607,112 @@ def particle_figures(cr: CaseReport) -> None:
                        frameon=False)
             fig.suptitle(f"{cr.case}: particles at t = {t:g} s, dx = {dx:g} m", fontsize=10)
             cr.save(fig, f"particles_t{t:g}_dx{dx:g}")
+            for name in cr.particle_fields:
+                _field_figure(cr, name, t, dx, panels, xlim, ylim, nrow, ncol, width, aspect, size)
+
+
+#: the fields ``--particle-field`` colours particles by: (label, values from a snapshot)
+PARTICLE_FIELDS = {
+    "speed": ("|u| [m/s]", lambda snap, dx: snap.get("speed")),
+    "p": ("p [Pa]", lambda snap, dx: snap.get("p")),
+    "shift": ("|shift| of the last step [dx]",
+              lambda snap, dx: np.hypot(snap["shift_x"], snap["shift_y"]) / dx
+              if "shift_x" in snap else np.zeros_like(snap["x"])),
+}
+
+
+def _field_figure(cr, name, t, dx, panels, xlim, ylim, nrow, ncol, width, aspect, size) -> None:
+    """The particles of one instant and dx coloured by a field, one colour scale for all."""
+    plt = _plt()
+    label, get = PARTICLE_FIELDS[name]
+    values = [get(snap, dx) for _, _, snap in panels]
+    if any(v is None for v in values):  # snapshots written before the field existed
+        cr.notes.append(f"particle field '{name}' is not in the snapshots at t = {t:g} s")
+        return
+    both = np.concatenate(values)
+    lo, hi = np.nanpercentile(both, [1, 99]) if both.size else (0.0, 1.0)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(width, min(width / ncol * aspect, 9) * nrow
+                                                  + 0.9),
+                             squeeze=False, sharex=True, sharey=True, layout="constrained")
+    for ax, (lab, _, snap), v in zip(axes.flat, panels, values):
+        if "wall_x" in snap:
+            ax.scatter(snap["wall_x"], snap["wall_y"], s=size, c="0.2", lw=0, marker="s")
+        art = ax.scatter(snap["x"], snap["y"], s=size, c=v, cmap="viridis", vmin=lo, vmax=hi,
+                         lw=0)
+        ax.set(xlim=xlim, ylim=ylim, aspect="equal", title=lab)
+        ax.title.set_fontsize(9)
+    for ax in axes.flat[len(panels):]:
+        ax.set_visible(False)
+    fig.colorbar(art, ax=axes, label=label + " (1-99 % range)", shrink=0.8)
+    fig.suptitle(f"{cr.case}: {name} at t = {t:g} s, dx = {dx:g} m", fontsize=10)
+    cr.save(fig, f"particles_{name}_t{t:g}_dx{dx:g}")
+
+
+def _relative_cpu_figure(cr: CaseReport, rel: pd.DataFrame) -> None:
+    """Relative CPU per method and dx (median, min-max whiskers), and the published values
+    of the case's references beside them (hatched)."""
+    if rel.empty:
+        return
+    plt = _plt()
+    colors = method_colors(cr.sm["label"])
+    resolutions = sorted(rel["dx"].unique(), reverse=True)
+    labels = list(dict.fromkeys(rel["label"]))
+    refs = {r.shifter: r for r in (cr.cls.references if cr.cls is not None else ())
+            if RELATIVE_CPU in r.values and isinstance(r.values[RELATIVE_CPU], (int, float))}
+    bars = len(resolutions) + (1 if refs else 0)
+    width = 0.8 / bars
+    fig, ax = plt.subplots(figsize=(2.5 + 1.1 * len(labels) * bars / 2, 4), layout="constrained")
+    x = np.arange(len(labels))
+    for k, dx in enumerate(resolutions):
+        g = rel[rel["dx"] == dx].set_index("label").reindex(labels)
+        med = g[RELATIVE_CPU].to_numpy(float)
+        err = np.vstack([med - g["relative_cpu_min"].to_numpy(float),
+                         g["relative_cpu_max"].to_numpy(float) - med])
+        ax.bar(x + (k - (bars - 1) / 2) * width, med, width, yerr=err, capsize=2,
+               color=[colors[lab] for lab in labels], alpha=0.45 + 0.5 * k / max(bars - 1, 1),
+               label=f"measured, dx = {dx:g} m")
+    if refs:
+        vals = [refs[lab].values[RELATIVE_CPU] if lab in refs else np.nan for lab in labels]
+        ax.bar(x + (bars - 1 - (bars - 1) / 2) * width, vals, width, color="white",
+               edgecolor="k", hatch="//", label="published (" + "; ".join(
+                   dict.fromkeys(r.source.split(",")[0] for r in refs.values())) + ")")
+    ax.axhline(1.0, color="k", lw=0.6)
+    ax.set_xticks(x, labels, rotation=20, ha="right", fontsize=8)
+    ax.set(ylabel=f"CPU time / CPU time of {cr.baseline}", title=f"{cr.case}: relative CPU time")
+    ax.legend(fontsize=7, frameon=False)
+    cr.save(fig, "relative_cpu")
+
+
+def _convergence_figure(cr: CaseReport, acc: pd.DataFrame) -> None:
+    """|reading| against dx, log-log, one line per method, for the case's headlines (else its
+    first readings) when the results hold two resolutions or more."""
+    if acc.empty or acc["dx"].nunique() < 2:
+        return
+    plt = _plt()
+    colors = method_colors(cr.sm["label"])
+    readings = list(cr.cls.headlines) if cr.cls is not None and cr.cls.headlines else \
+        cr.readings()[:3]
+    readings = [r for r in readings if r.key in acc]
+    if not readings:
+        return
+    fig, axes = plt.subplots(1, len(readings), figsize=(1.5 + 4.0 * len(readings), 3.8),
+                             squeeze=False, layout="constrained")
+    for ax, r in zip(axes[0], readings):
+        m = cr.metric(r.metric)
+        for label, g in acc.groupby("label", sort=False):
+            g = g.groupby("dx")[r.key].median().dropna()
+            g = g[g != 0]
+            if len(g):
+                ax.loglog(g.index, np.abs(g.to_numpy()) * (100 if m.relative else 1), "o-",
+                          color=colors[label], lw=1, ms=4, label=label)
+        ax.set(xlabel="dx [m]", ylabel=f"|{r.metric}|" + (" [%]" if m.relative else
+                                                         f" [{m.unit}]" if m.unit != "-" else ""),
+               title=_reading_header(cr, r), )
+        ax.title.set_fontsize(8)
+    fig.legend(*axes[0, 0].get_legend_handles_labels(), loc="outside right upper", fontsize=7,
+               frameon=False)
+    fig.suptitle(f"{cr.case}: error against resolution", fontsize=10)
+    cr.save(fig, "convergence")
 
 
 def _scaling_figure(cr: CaseReport, scal: pd.DataFrame) -> None:
@@ -598,7 +739,7 @@ def _scaling_figure(cr: CaseReport, scal: pd.DataFrame) -> None:
 def _case_report(cr: CaseReport) -> str:
     """Write one case's tables and figures into cr.out; returns its index section."""
     out = cr.out
-    acc = accuracy_table(cr)
+    acc = cr.accuracy = accuracy_table(cr)
     acc.to_csv(out / "accuracy.csv", index=False)
     (out / "accuracy.md").write_text(
         f"# Accuracy: {cr.case}\n\nOne row per method and dx (repetitions give the same "
@@ -630,6 +771,8 @@ def _case_report(cr: CaseReport) -> str:
     tables = ["[Accuracy](accuracy.md)", "[Relative CPU time](relative_cpu.md)"]
     timeseries_figures(cr)
     particle_figures(cr)
+    _relative_cpu_figure(cr, rel)
+    _convergence_figure(cr, acc)
     if cr.sm["n_particles"].nunique() >= 3:
         scal = scaling_table(cr.sm)
         scal.to_csv(out / "scaling.csv", index=False)
@@ -673,7 +816,7 @@ def _machine(sm: pd.DataFrame) -> str:
 
 
 def build(results_dir: Path, out: Path | None = None, registry=None, command: str = "",
-          baseline: str | None = None, note=None) -> Path:
+          baseline: str | None = None, note=None, particle_fields=()) -> Path:
     """Write the report of results_dir into out (default results_dir/report): one set of
     tables and figures per case (in a subfolder per case when there are several) and
     index.md. ``baseline`` is the label relative CPU times divide by (default: the
@@ -691,7 +834,7 @@ def build(results_dir: Path, out: Path | None = None, registry=None, command: st
         declared = [i.get("baseline") for i in meta.get("invocations", []) if i.get("baseline")]
         baseline = declared[-1] if declared else default_baseline(sm, registry)
     cases = list(dict.fromkeys(sm["case"]))
-    sections = []
+    sections, reports = [], []
     for case in cases:
         csm = sm[sm["case"] == case].copy()
         curve = csm["label"]
@@ -708,8 +851,10 @@ def build(results_dir: Path, out: Path | None = None, registry=None, command: st
                  "reported from the tables alone, without its units, readings and figures")
         where = out / case if len(cases) > 1 else out
         where.mkdir(exist_ok=True)
-        cr = CaseReport(case, cls, cts, csm, results_dir, where, baseline)
+        cr = CaseReport(case, cls, cts, csm, results_dir, where, baseline,
+                        particle_fields=tuple(particle_fields))
         tables = _case_report(cr)
+        reports.append(cr)
         prefix = f"{case}/" if len(cases) > 1 else ""
         sections.append(
             f"## {case}\n\n" + (f"{cls.description}\n\n" if cls is not None else
@@ -717,9 +862,13 @@ def build(results_dir: Path, out: Path | None = None, registry=None, command: st
             + "".join(f"* {t.replace('](', '](' + prefix)}\n" for t in tables)
             + "".join(f"* note: {n}\n" for n in cr.notes)
             + "\n" + "".join(f"![{f}]({prefix}{f}.png)\n\n" for f in cr.figures))
+    has_card = _scorecard(reports, out)
     threads = sorted(set(sm["threads"])) if "threads" in sm else []
     (out / "index.md").write_text(
         "# shiftbench report\n\n"
+        + ("* [Scorecard](scorecard.md): every case's headline readings, methods ranked\n"
+           if has_card else "")
+        + "* [index.html](index.html): this report as one web page\n"
         f"* results: `{_relative(results_dir, out)}` (relative to this report)\n"
         f"* command: `{_command(command, out)}` (paths relative to this report)\n"
         f"* machine: {_machine(sm)}; numba threads {threads}\n"
@@ -728,7 +877,26 @@ def build(results_dir: Path, out: Path | None = None, registry=None, command: st
            "named with --baseline): no relative CPU times\n")
         + f"* versions: {', '.join(f'{k} {v}' for k, v in versions().items())}\n\n"
         + "\n".join(sections))
+    from shiftbench import html_report
+    html_report.write(out, "shiftbench report", [
+        (cr.case, cr.cls.description if cr.cls is not None else "(case not registered here)",
+         cr.out, list(cr.figures)) for cr in reports])
     return out
+
+
+def _scorecard(reports: list[CaseReport], out: Path) -> bool:
+    """scorecard.md / .csv in ``out`` from the cases' headlines; False if none has any."""
+    from shiftbench import scorecard
+    parts = [pd.DataFrame(scorecard.headline_rows(cr.case, cr.cls.headlines, cr.metric,
+                                                  cr.accuracy))
+             for cr in reports if cr.cls is not None and cr.accuracy is not None]
+    card = scorecard.card(parts)
+    if card.empty:
+        return False
+    card.to_csv(out / "scorecard.csv", index=False)
+    refs = {cr.case: list(cr.cls.references) for cr in reports if cr.cls is not None}
+    (out / "scorecard.md").write_text(scorecard.markdown(card, refs))
+    return True
 
 
 def run_line(cls: type[Case] | None, rows: list[dict], summary: dict) -> str:

@@ -3,6 +3,9 @@ from __future__ import annotations
 
 from shiftbench.api import Metric
 
+#: the accuracy table's column of CPU time over the baseline's in the same cell
+RELATIVE_CPU = "relative_cpu"
+
 #: what the runner measures besides the case's metrics (the same for every case)
 DIAGNOSTICS = (
     Metric("flagged_fraction_mean", "-", "share of particles the shifter moved per step, mean "
@@ -29,7 +32,8 @@ DIAGNOSTICS = (
            relative=True, lower_is_better=None),
 )
 #: the fields of every particle snapshot (a case's snapshot_fields may add others)
-SNAPSHOT_FIELDS = ("x", "y", "speed", "free_surface", "near_surface", "moved", "wall_x", "wall_y")
+SNAPSHOT_FIELDS = ("x", "y", "speed", "u", "v", "p", "shift_x", "shift_y", "free_surface",
+                   "near_surface", "moved", "wall_x", "wall_y")
 #: identification columns of a time-series row (not metrics)
 IDENT = ("run_id", "attempt", "case", "shifter", "label", "solver", "dx", "repeat", "step", "t")
 #: columns a case's measure() may not return: the runner writes them

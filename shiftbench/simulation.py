@@ -89,7 +89,8 @@ class Simulation:
 
     def __init__(self, case, solver, shifter) -> None:
         self.case, self.solver, self.shifter = case, solver, shifter
-        self.state = checked_state(case, case.build(solver.equation_of_state(case)))
+        self.eos = solver.equation_of_state(case)
+        self.state = checked_state(case, case.build(self.eos))
         solver.setup(case, self.state)
         shifter.setup(case, solver)
         self.dt = solver.time_step()
@@ -230,8 +231,12 @@ class Simulation:
         moved = (dr != 0.0).any(axis=0) if dr is not None else np.zeros(self.state.n, bool)
         out = {"x": d[0].astype(np.float32), "y": d[1].astype(np.float32),
                "speed": np.hypot(d[2], d[3]).astype(np.float32),
+               "u": d[2].astype(np.float32), "v": d[3].astype(np.float32),
+               "p": np.asarray(self.eos.pressure(d[4]), dtype=np.float32),
                "free_surface": surface.free_surface.copy(), "near_surface": surface.near.copy(),
                "moved": moved}
+        if dr is not None:
+            out["shift_x"], out["shift_y"] = dr[0].astype(np.float32), dr[1].astype(np.float32)
         if self.state.walls is not None:
             out["wall_x"] = self.state.walls.pos[0].astype(np.float32)
             out["wall_y"] = self.state.walls.pos[1].astype(np.float32)

@@ -294,7 +294,8 @@ def _built(cls):
 
 
 def check_case_declaration(cls):
-    """name, description, dx / t_end parameters, c0 / rho0 / U / h, declared readings"""
+    """name, description, dx / t_end parameters, c0 / rho0 / U / h, declared readings and
+    headlines (at most three, each a metric with a direction)"""
     check_name(cls)
     check_parameters(cls)
     for key in ("dx", "t_end"):
@@ -313,6 +314,12 @@ def check_case_declaration(cls):
         assert not names or r.metric in names, f"reading of undeclared metric '{r.metric}'"
     for c in cls.comparisons:
         assert c.reading in cls.readings, f"comparison '{c.name}' reads {c.reading.key}, not a reading"
+    assert len(cls.headlines) <= 3, f"{len(cls.headlines)} headlines: at most three judge a method"
+    for r in cls.headlines:
+        metric = next((m for m in (*cls.metrics, *DIAGNOSTICS) if m.name == r.metric), None)
+        assert metric is not None, f"headline of undeclared metric '{r.metric}'"
+        assert metric.lower_is_better is not None, \
+            f"headline '{r.metric}' has no direction (Metric.lower_is_better is None)"
 
 
 def check_case_builds(cls):

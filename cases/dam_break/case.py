@@ -75,9 +75,9 @@ class DamBreak(Case):
                "surge front", lower_is_better=None),
         Metric("front_position_error", "-", "mean |front - reference| / H over the samples so "
                "far that have a reference (Martin & Moyce 1952; 0 before the first)", relative=True),
-        Metric("probe_pressure", "-", "p / (rho0 g H) at (L, 0.2 H) on the far wall (Shepard "
-               "mean over fluid and wall particles within 2h)", "probe_pressure_reference",
-               "probe pressure", lower_is_better=None),
+        Metric("probe_pressure", "p/(rho0 g H)", "pressure on the far wall at x = L, y = 0.2 H "
+               "(Shepard mean over fluid and wall particles within 2h)",
+               "probe_pressure_reference", "probe pressure", lower_is_better=None, smooth=5),
         Metric("probe_pressure_error", "-", "mean |probe - reference| over the samples so far "
                "that have a reference (Buchner 2002; 0 before the first)"),
         Metric("kinetic_energy", "-", "E_k / (E_p(0) - E_p,rest)", group="energy budget",
@@ -97,6 +97,7 @@ class DamBreak(Case):
         Reading("front_position_error"), Reading("probe_pressure_error"),
         Reading("mechanical_energy_loss"), Reading("fluid_in_walls_max"), Reading("spilled"),
     )
+    headlines = (Reading("probe_pressure_error"), Reading("front_position_error"))
     summary = ("front_position_error", "probe_pressure_error", "mechanical_energy_loss")
     default_suite = "dam_break"
     has_walls = True

@@ -95,6 +95,7 @@ class EllipticalDrop(Case):
         Reading("axis_error_major_extent"), Reading("axis_error_minor_extent"),
         Reading("kinetic_energy_error"), Reading("area_error"), Reading("volume_error"),
     )
+    headlines = (Reading("axis_error_minor"),)
     summary = ("axis_error_major", "axis_error_minor", "kinetic_energy_error")
 
     @property

@@ -56,6 +56,7 @@ class HydrostaticTank(Case):
                group="wall penetration"),
     )
     readings = tuple(Reading(m.name) for m in metrics)
+    headlines = (Reading("max_speed_ratio"),)
     summary = ("max_speed_ratio", "wall_pressure_error", "fluid_in_walls")
 
     @property

@@ -74,7 +74,8 @@ class ImpingingJet(Case):
         Metric("plate_pressure_noise", "-", "standard deviation of p / (rho0 U^2 / 2) over the "
                "window so far, mean over the probes", windowed=True),
         Metric("plate_force", "N/m", "the fluid's force on the plate towards it, per unit depth "
-               "(the runner's wall-body force; free-slip: pressure only)", "plate_force_exact", "plate force", lower_is_better=None),
+               "(the runner's wall-body force; free-slip: pressure only)", "plate_force_exact", "plate force", lower_is_better=None,
+               smooth=5),
         Metric("plate_force_error", "-", "<F> / (rho0 U^2 B) - 1, <F> the plate force averaged "
                "over the window so far", relative=True, lower_is_better=None, windowed=True),
         Metric("sheet_thickness", "m", "thickness of the two wall sheets at |x| = 3 B (fluid "
@@ -84,6 +85,7 @@ class ImpingingJet(Case):
     readings = (Reading("plate_pressure_error_l1"), Reading("plate_pressure_error_linf"),
                 Reading("plate_pressure_noise"), Reading("plate_force_error"),
                 Reading("sheet_thickness"))
+    headlines = (Reading("plate_pressure_error_l1"),)
     summary = ("plate_pressure_error_l1", "plate_pressure_noise", "plate_force_error")
     default_suite = "impinging_jet"
     has_walls = True

@@ -45,11 +45,11 @@ class MovingSquare(Case):
     metrics = (
         Metric("drag_coefficient", "-", "C_D = -F_x / (rho0 U^2 D / 2), F the fluid's force on "
                "the square (pressure + viscous)", group="force coefficients",
-               lower_is_better=None),
+               lower_is_better=None, smooth=5),
         Metric("pressure_drag_coefficient", "-", "the pressure part of C_D",
                group="force coefficients", lower_is_better=None),
         Metric("lift_coefficient", "-", "C_L = F_y / (rho0 U^2 D / 2)", group="force coefficients",
-               lower_is_better=None),
+               lower_is_better=None, smooth=5),
         Metric("square_speed", "m/s", "the prescribed speed of the square",
                lower_is_better=None),
         Metric("drag_coefficient_mean", "-", "time average of C_D over the samples with "
@@ -63,6 +63,7 @@ class MovingSquare(Case):
     #: far wall, whose approach raises the drag), at the end, and averaged over 3-7 D/U
     readings = (Reading("drag_coefficient_mean"), Reading("drag_coefficient", 5.0),
                 Reading("drag_coefficient"), Reading("drag_noise"), Reading("lift_coefficient"))
+    headlines = (Reading("drag_noise"),)
     summary = ("drag_coefficient", "drag_coefficient_mean", "drag_noise", "lift_coefficient")
     default_suite = "moving_square"
     has_walls = True

@@ -105,6 +105,8 @@ class OscillatingDroplet(Case):
         Reading("mechanical_energy_error", T_END), Reading("area_error", T_END),
         Reading("volume_error", T_END),
     )
+    headlines = (Reading("axis_error_a", T_PAPER), Reading("axis_error_b", T_PAPER),
+                 Reading("mechanical_energy_error", T_END))
     summary = ("axis_error_a", "axis_error_b", "mechanical_energy_error")
     comparisons = (
         Comparison("dissipation_vs_delta_plus", Reading("mechanical_energy_error", T_END),

@@ -86,6 +86,7 @@ class TaylorGreen(Case):
         Reading("kinetic_energy_ratio"), Reading("pressure_error_l1"), Reading("net_momentum"),
         Reading("linf_h_gradc"), Reading("mean_h_gradc_interior"), Reading("nn_distance_spread"),
     )
+    headlines = (Reading("velocity_error_l1"),)
     summary = ("velocity_error_l1", "startup_loss", "decay_rate_after_startup_error")
 
     @property

@@ -1,0 +1,84 @@
+"""Particle snapshots as VTK files for ParaView: one ``.vtu`` point file per run and instant
+(written with meshio) and one ``.pvd`` time series per run.
+
+Every field of a snapshot becomes a point field (velocity as a 3-vector when u and v are
+there, the shift likewise; masks as 0/1 integers); wall particles, when the snapshot has
+them, go to a ``.vtu`` of their own (``<run>_walls_t<time>.vtu``) in the same series.
+"""
+from __future__ import annotations
+
+import re
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+
+from shiftbench import results
+
+#: the positions and the vector components a snapshot holds (the rest are scalar fields)
+_COORDS = ("x", "y")
+_VECTORS = {"velocity": ("u", "v"), "shift": ("shift_x", "shift_y")}
+_WALLS = ("wall_x", "wall_y")
+
+
+def _instants(path: Path) -> list[float]:
+    with np.load(path) as z:
+        found = {m.group(1) for m in (re.match(r"t([^/]+)/", k) for k in z.files) if m}
+    return sorted(float(t) for t in found)
+
+
+def _points(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    return np.column_stack([x, y, np.zeros_like(x)]).astype(np.float64)
+
+
+def _write(path: Path, points: np.ndarray, fields: dict[str, np.ndarray]) -> None:
+    import meshio
+    cells = [("vertex", np.arange(len(points)).reshape(-1, 1))]
+    mesh = meshio.Mesh(points, cells, point_data=fields)
+    tmp = path.with_suffix(".tmp.vtu")
+    meshio.write(tmp, mesh, file_format="vtu")
+    tmp.replace(path)  # a reader never sees half a file
+
+
+def _fields(snap: dict) -> dict[str, np.ndarray]:
+    out = {}
+    for name, (a, b) in _VECTORS.items():
+        if a in snap and b in snap:
+            out[name] = np.column_stack([snap[a], snap[b], np.zeros_like(snap[a])]).astype(np.float64)
+    taken = set(_COORDS) | set(_WALLS) | {c for pair in _VECTORS.values() for c in pair}
+    for key, value in snap.items():
+        value = np.asarray(value)
+        if key in taken or value.ndim != 1 or len(value) != len(snap["x"]):
+            continue  # a case's own arrays of another length (profiles) stay in the .npz
+        out[key] = value.astype(np.int8) if value.dtype == bool else value.astype(np.float64)
+    return out
+
+
+def export_vtk(results_dir: Path, out: Path | None = None) -> list[Path]:
+    """Write every snapshot of ``results_dir`` as VTU files and a PVD series per run into
+    ``out`` (default results_dir/vtk); returns the .pvd files."""
+    results_dir = Path(results_dir)
+    out = Path(out) if out is not None else results_dir / "vtk"
+    folder = results_dir / results.SNAPSHOTS
+    series = []
+    for npz in sorted(folder.glob("*.npz")) if folder.exists() else []:
+        run_id = npz.stem
+        out.mkdir(parents=True, exist_ok=True)
+        root = ET.Element("VTKFile", type="Collection", version="0.1")
+        coll = ET.SubElement(root, "Collection")
+        for t in _instants(npz):
+            snap = results.load_snapshot(results_dir, run_id, t)
+            if not snap or "x" not in snap:
+                continue
+            name = f"{run_id}_t{t:g}.vtu"
+            _write(out / name, _points(snap["x"], snap["y"]), _fields(snap))
+            ET.SubElement(coll, "DataSet", timestep=f"{t:g}", part="0", file=name)
+            if all(k in snap for k in _WALLS):
+                walls = f"{run_id}_walls_t{t:g}.vtu"
+                _write(out / walls, _points(snap["wall_x"], snap["wall_y"]), {})
+                ET.SubElement(coll, "DataSet", timestep=f"{t:g}", part="1", file=walls)
+        if len(coll):
+            pvd = out / f"{run_id}.pvd"
+            ET.ElementTree(root).write(pvd, xml_declaration=True, encoding="utf-8")
+            series.append(pvd)
+    return series

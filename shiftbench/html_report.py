@@ -1,0 +1,90 @@
+"""The report as one self-contained web page: ``report/index.html`` with the scorecard first,
+then a section per case (its tables and figures), every figure embedded, links to the
+Markdown and CSV files beside it. Opens offline in any browser, no server."""
+from __future__ import annotations
+
+import base64
+import html
+import re
+from pathlib import Path
+
+STYLE = """
+body { font-family: system-ui, sans-serif; margin: 2em auto; max-width: 80em; padding: 0 1em;
+       color: #222; line-height: 1.4; }
+table { border-collapse: collapse; margin: 1em 0; font-size: 0.85em; display: block;
+        overflow-x: auto; }
+th, td { border: 1px solid #ccc; padding: 0.25em 0.5em; text-align: right; white-space: nowrap; }
+th { background: #f2f2f2; position: sticky; top: 0; }
+td:first-child, th:first-child { text-align: left; }
+img { max-width: 100%; height: auto; display: block; margin: 1em 0; }
+nav a { margin-right: 1em; }
+code { background: #f5f5f5; padding: 0 0.2em; }
+"""
+
+
+def _markdown(text: str) -> str:
+    import markdown
+    return markdown.markdown(text, extensions=["tables", "fenced_code"])
+
+
+def _embed_images(page: str, folder: Path) -> str:
+    """Every <img src="x.png"> relative to ``folder`` becomes a data: URI (a missing file is
+    left as it is: the page test reports it)."""
+    def inline(match):
+        src = match.group(2)
+        path = folder / src
+        if src.startswith("data:") or not path.is_file():
+            return match.group(0)
+        data = base64.b64encode(path.read_bytes()).decode("ascii")
+        return f'{match.group(1)}data:image/png;base64,{data}"'
+    return re.sub(r'(<img[^>]*?src=")([^"]+\.png)"', inline, page)
+
+
+def _body(path: Path, link_prefix: str) -> str:
+    """A Markdown file of the report as HTML, its first heading dropped, its relative links
+    and images pointing where they are from the report folder."""
+    text = path.read_text()
+    text = re.sub(r"\A# .*\n", "", text)
+    text = re.sub(r"\]\((?!https?:|/|#)([^)]+)\)", lambda m: f"]({link_prefix}{m.group(1)})", text)
+    return _markdown(text)
+
+
+def write(out: Path, title: str, sections: list[tuple[str, str, Path, list[str]]]) -> Path:
+    """``out``/index.html from the report's files. ``sections``: (case, description, its
+    folder, its figure names) in report order; the scorecard (``out``/scorecard.md) and the
+    index's header (``out``/index.md up to its first case) come first."""
+    parts = [f"<h1>{html.escape(title)}</h1>"]
+    nav = ['<a href="#scorecard">scorecard</a>'] if (out / "scorecard.md").exists() else []
+    nav += [f'<a href="#{html.escape(case)}">{html.escape(case)}</a>' for case, *_ in sections]
+    parts.append("<nav>" + "".join(nav) + "</nav>")
+    index = (out / "index.md").read_text() if (out / "index.md").exists() else ""
+    header = index.split("\n## ", 1)[0]
+    parts.append(_markdown(re.sub(r"\A# .*\n", "", header)))
+    if (out / "scorecard.md").exists():
+        parts.append('<h2 id="scorecard">Scorecard</h2>'
+                     + _body(out / "scorecard.md", "")
+                     + '<p><a href="scorecard.md">scorecard.md</a> · '
+                       '<a href="scorecard.csv">scorecard.csv</a></p>')
+    for case, description, folder, figures in sections:
+        prefix = "" if folder == out else f"{folder.relative_to(out).as_posix()}/"
+        parts.append(f'<h2 id="{html.escape(case)}">{html.escape(case)}</h2>'
+                     f"<p>{html.escape(description)}</p>")
+        for name, heading in (("accuracy", "Accuracy"), ("relative_cpu", "Relative CPU time"),
+                              ("scaling", "Scaling")):
+            if (folder / f"{name}.md").exists():
+                parts.append(f"<h3>{heading}</h3>" + _body(folder / f"{name}.md", prefix)
+                             + f'<p><a href="{prefix}{name}.md">{name}.md</a> · '
+                               f'<a href="{prefix}{name}.csv">{name}.csv</a></p>')
+        if figures:
+            parts.append("<h3>Figures</h3>" + "".join(
+                f'<figure><img src="{prefix}{f}.png" alt="{html.escape(f)}">'
+                f'<figcaption><a href="{prefix}{f}.pdf">{html.escape(f)}.pdf</a></figcaption>'
+                "</figure>" for f in figures))
+    page = ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
+            f"<title>{html.escape(title)}</title><style>{STYLE}</style></head><body>"
+            + "\n".join(parts) + "</body></html>\n")
+    path = out / "index.html"
+    tmp = path.with_suffix(".html.tmp")
+    tmp.write_text(_embed_images(page, out))
+    tmp.replace(path)
+    return path

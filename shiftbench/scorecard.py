@@ -1,0 +1,154 @@
+"""The scorecard: every case's headline readings for every method, ranked, with the cost.
+
+A case declares the one to three readings that judge a shifting method there
+(``Case.headlines``); this module knows no case by name. For each case, headline and dx the
+methods are ranked by the reading (by its magnitude where lower is better: a signed error
+is best near zero); methods whose values agree within the larger spread over repetitions,
+or to three significant digits, share a rank.
+"""
+from __future__ import annotations
+
+import math
+
+import pandas as pd
+
+from shiftbench.schema import RELATIVE_CPU
+
+
+def _score(value: float, lower_is_better: bool) -> float:
+    return abs(value) if lower_is_better else -value
+
+
+def _same(a: float, b: float, spread: float) -> bool:
+    """Within the spread over repetitions, or equal to three significant digits."""
+    return abs(a - b) <= spread or float(f"{a:.3g}") == float(f"{b:.3g}")
+
+
+def headline_rows(case: str, headlines, metric_of, acc: pd.DataFrame) -> list[dict]:
+    """One row per (headline, dx, method) of one case's accuracy table ``acc``: value
+    (median over repetitions), spread (max - min), rank among the methods at that dx (ties
+    share the best rank), how many were ranked, and the relative CPU (median)."""
+    rows = []
+    if acc.empty:
+        return rows
+    for reading in headlines:
+        if reading.key not in acc:
+            continue
+        metric = metric_of(reading.metric)
+        lower = metric.lower_is_better is not False
+        for dx, at_dx in acc.groupby("dx", sort=False):
+            per = []
+            for label, g in at_dx.groupby("label", sort=False):
+                values = g[reading.key].dropna()
+                completed = bool((g["status"] == "completed").any())
+                per.append({
+                    "case": case, "headline": reading.key, "metric": reading.metric,
+                    "unit": "%" if metric.relative else metric.unit,
+                    "relative": metric.relative, "lower_is_better": lower,
+                    "dx": float(dx), "label": label,
+                    "value": float(values.median()) if len(values) else math.nan,
+                    "spread": float(values.max() - values.min()) if len(values) > 1 else 0.0,
+                    "repeats": int(len(values)),
+                    "status": "/".join(sorted(set(g["status"]))),
+                    RELATIVE_CPU: float(g[RELATIVE_CPU].median())
+                    if RELATIVE_CPU in g and completed else math.nan,
+                })
+            ranked = sorted((r for r in per if math.isfinite(r["value"])),
+                            key=lambda r: _score(r["value"], lower))
+            for k, r in enumerate(ranked):
+                prev = ranked[k - 1] if k else None
+                tie = prev is not None and _same(r["value"], prev["value"],
+                                                 max(r["spread"], prev["spread"]))
+                r["rank"] = prev["rank"] if tie else k + 1
+            for r in per:
+                r.setdefault("rank", math.nan)
+                r["ranked"] = len(ranked)
+            rows.extend(per)
+    return rows
+
+
+def _value(r: dict) -> str:
+    v = r["value"]
+    if not math.isfinite(v):
+        return f"– ({r['status']})"
+    text = f"{100 * v:.3g} %" if r["relative"] else f"{v:.3g}"
+    if r["repeats"] > 1 and r["spread"] > 0:
+        text += f" ± {100 * r['spread'] / 2:.2g}" if r["relative"] else f" ± {r['spread'] / 2:.2g}"
+    return text
+
+
+def markdown(card: pd.DataFrame, references: dict[str, list] | None = None) -> str:
+    """The scorecard as Markdown: the matrix (each case at its finest resolution), one line
+    per method, then every resolution."""
+    if card.empty:
+        return "# Scorecard\n\n(no headline readings: the cases declare none, or no run reached them)\n"
+    references = references or {}
+    finest = card.groupby("case")["dx"].transform("min")
+    top = card[card["dx"] == finest]
+    columns = list(dict.fromkeys(zip(top["case"], top["headline"])))
+    labels = list(dict.fromkeys(card["label"]))
+    header = ["method"] + [f"{case}: {h} (dx {top[(top.case == case)].dx.iloc[0]:g})"
+                           for case, h in columns]
+    lines = []
+    for label in labels:
+        cells = [f"`{label}`"]
+        for case, h in columns:
+            r = top[(top["case"] == case) & (top["headline"] == h) & (top["label"] == label)]
+            if r.empty:
+                cells.append("")
+                continue
+            r = r.iloc[0].to_dict()
+            rank = f"{int(r['rank'])}/{r['ranked']}" if math.isfinite(r["rank"]) else "–"
+            cpu = f", CPU ×{r[RELATIVE_CPU]:.2f}" if math.isfinite(r[RELATIVE_CPU]) else ""
+            cells.append(f"{_value(r)} (#{rank}{cpu})")
+        lines.append(cells)
+    used = []
+    for case, refs in references.items():
+        for ref in refs:
+            cells, shown = [f"{ref.label} ¹"], False
+            for c, h in columns:
+                v = ref.values.get(h, "") if c == case else ""
+                relative = bool(top.loc[top["headline"] == h, "relative"].iloc[0])
+                text = v if isinstance(v, str) else (f"{100 * v:.3g} %" if relative else f"{v:.3g}")
+                cpu = ref.values.get(RELATIVE_CPU) if c == case else None
+                if isinstance(cpu, (int, float)):
+                    text += f" (CPU ×{cpu:.2f})" if text else f"CPU ×{cpu:.2f}"
+                shown |= bool(text)
+                cells.append(text)
+            if shown:
+                lines.append(cells)
+                used.append(ref)
+    matrix = pd.DataFrame(lines, columns=header).to_markdown(index=False)
+    summary = []
+    for label in labels:
+        mine = top[(top["label"] == label) & top["rank"].notna()]
+        best = [f"{r.case} ({r.headline})" for r in mine.itertuples() if r.rank == 1]
+        worst = [f"{r.case} ({r.headline})" for r in mine.itertuples()
+                 if r.rank == r.ranked and r.ranked > 1]
+        summary.append(f"* `{label}`: best in {', '.join(best) or 'none'}; "
+                       f"last in {', '.join(worst) or 'none'}")
+    sources = sorted({ref.source for ref in used})
+    every = card.copy()
+    every["value"] = [_value(r) for r in every.to_dict("records")]
+    every["rank"] = [f"{int(r['rank'])}/{r['ranked']}" if math.isfinite(r["rank"]) else "–"
+                     for r in every.to_dict("records")]
+    every[RELATIVE_CPU] = [f"{v:.2f}" if math.isfinite(v) else "–" for v in every[RELATIVE_CPU]]
+    long = every[["case", "headline", "dx", "label", "value", "rank", RELATIVE_CPU]]
+    return ("# Scorecard\n\n"
+            "Each case's headline readings (declared by the case), every method, each case at "
+            "its finest resolution in these results. Cell: the value (± half the spread over "
+            "repetitions when there are several), its rank among the methods at that "
+            "resolution (#rank/ranked: by magnitude where lower is better; equal to three "
+            "significant digits or within the spread is a tie) and the CPU time relative to "
+            "the baseline in the same cell.\n\n" + matrix + "\n\n"
+            + ("¹ " + "; ".join(sources) + "\n\n" if sources else "")
+            + "\n".join(summary) + "\n\n## Every resolution\n\n"
+            + long.to_markdown(index=False) + "\n")
+
+
+def card(parts: list[pd.DataFrame]) -> pd.DataFrame:
+    frames = [p for p in parts if not p.empty]
+    return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
+
+
+__all__ = ["headline_rows", "markdown", "card"]

@@ -1,0 +1,140 @@
+"""What a researcher reads: the scorecard across cases, the report as one web page, the
+particles as VTK files for ParaView."""
+import base64
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+from html.parser import HTMLParser
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from shiftbench import scorecard
+from shiftbench.api import Metric, Reading
+
+
+def shiftbench(*args):
+    return subprocess.run([sys.executable, "-m", "shiftbench.cli", *args], capture_output=True,
+                          text=True, timeout=600)
+
+
+def test_scorecard_ranks_by_magnitude_with_ties():
+    """A signed error ranks by its magnitude; values equal to three significant digits (or
+    within the spread over repetitions) share a rank; a run without the value is unranked."""
+    acc = pd.DataFrame({
+        "dx": [0.1] * 6, "status": ["completed"] * 5 + ["diverged"],
+        "label": ["a", "b", "c", "c", "d", "e"],
+        "err": [0.050, -0.010, 0.0301, 0.0299, 0.03004, np.nan],
+        "relative_cpu": [1.0, 1.2, 1.5, 1.7, 2.0, np.nan]})
+    metric = Metric("err", "-", relative=True)
+    rows = {r["label"]: r for r in scorecard.headline_rows("case", (Reading("err"),),
+                                                         lambda name: metric, acc)}
+    assert rows["b"]["rank"] == 1  # -1 % is the smallest error
+    assert rows["c"]["value"] == pytest.approx(0.03) and rows["c"]["spread"] == pytest.approx(2e-4)
+    assert rows["c"]["rank"] == rows["d"]["rank"] == 2  # within c's spread over repetitions
+    assert rows["a"]["rank"] == 4 and np.isnan(rows["e"]["rank"]) and rows["a"]["ranked"] == 4
+    assert rows["c"]["relative_cpu"] == pytest.approx(1.6)
+
+
+class _Page(HTMLParser):
+    def __init__(self):
+        super().__init__()
+        self.images, self.links, self.tables = [], [], []
+
+    def handle_starttag(self, tag, attrs):
+        attrs = dict(attrs)
+        if tag == "img":
+            self.images.append(attrs.get("src", ""))
+        elif tag == "a":
+            self.links.append(attrs.get("href", ""))
+        elif tag == "table":
+            self.tables.append({"th": 0, "td": 0})
+        elif tag in ("th", "td") and self.tables:
+            self.tables[-1][tag] += 1
+
+
+@pytest.fixture(scope="module")
+def two_cases(tmp_path_factory):
+    """Two cases (one open, one walled) with two methods each in one results folder, and its
+    report."""
+    out = tmp_path_factory.mktemp("two")
+    for args in (("elliptical_drop", "--dx", "0.05", "--t-end", "0.002"),
+                 ("hydrostatic_tank", "--dx", "0.1", "--t-end", "0.1")):
+        run = shiftbench("run", *args, "--shifter", "no_shifting", "--shifter", "delta_plus",
+                         "--threads", "1", "--output", str(out), "--quiet")
+        assert run.returncode == 0, run.stderr
+    rep = shiftbench("report", str(out))
+    assert rep.returncode == 0, rep.stderr
+    return out
+
+
+def test_scorecard_of_two_cases(two_cases):
+    card = pd.read_csv(two_cases / "report" / "scorecard.csv")
+    assert set(card["case"]) == {"elliptical_drop", "hydrostatic_tank"}
+    assert set(card["headline"]) == {"axis_error_minor", "max_speed_ratio"}
+    for _, g in card.groupby(["case", "headline", "dx"]):
+        assert sorted(g["rank"]) in ([1, 2], [1, 1]) and set(g["ranked"]) == {2}
+    text = (two_cases / "report" / "scorecard.md").read_text()
+    assert "elliptical_drop: axis_error_minor (dx 0.05)" in text and "`delta_plus`: best in" in text
+    assert "[Scorecard](scorecard.md)" in (two_cases / "report" / "index.md").read_text()
+
+
+def test_the_report_is_one_page_that_opens_offline(two_cases):
+    """index.html: every figure embedded as a PNG that decodes, one per figure file of the
+    report, every table with a header and rows, every link to a file that exists."""
+    report = two_cases / "report"
+    page = _Page()
+    page.feed((report / "index.html").read_text())
+    pngs = sorted(report.rglob("*.png"))
+    assert len(page.images) == len(pngs) > 0
+    for src in page.images:
+        assert src.startswith("data:image/png;base64,"), src[:60]
+        assert base64.b64decode(src.split(",", 1)[1])[:8] == b"\x89PNG\r\n\x1a\n"
+    assert len(page.tables) >= 5 and all(t["th"] and t["td"] for t in page.tables), page.tables
+    files = [link for link in page.links if link and not link.startswith(("#", "http"))]
+    assert files and all((report / link).exists() for link in files), files
+
+
+def test_the_report_in_a_real_browser(two_cases):
+    """Where Playwright and a Chromium are installed: the page loads offline, its images
+    have decoded (natural width > 0) and the scorecard table is there."""
+    sync_api = pytest.importorskip("playwright.sync_api", reason="Playwright is not installed "
+                                   "(pip install playwright; a Chromium: apt-get install chromium)")
+    import shutil
+    system = shutil.which("chromium") or shutil.which("chromium-browser")
+    with sync_api.sync_playwright() as p:
+        try:
+            browser = p.chromium.launch(executable_path=system) if system else p.chromium.launch()
+        except Exception as exc:  # no browser binary on this machine
+            pytest.skip(f"no Chromium for Playwright here: {str(exc).splitlines()[0]}")
+        page = browser.new_page()
+        page.goto((two_cases / "report" / "index.html").as_uri())
+        widths = page.eval_on_selector_all("img", "els => els.map(e => e.naturalWidth)")
+        assert widths and min(widths) > 0
+        assert page.locator("#scorecard").count() == 1
+        browser.close()
+
+
+def test_snapshots_as_vtk_files(two_cases):
+    """`shiftbench export DIR --vtk`: one VTU per run and instant with the particles' fields,
+    read back by meshio with the run's particle count, walls apart, a .pvd per run."""
+    import meshio
+    out = shiftbench("export", str(two_cases), "--vtk")
+    assert out.returncode == 0 and "4 VTK time series" in out.stdout, out.stdout + out.stderr
+    sm = pd.read_parquet(two_cases / "summary.parquet")
+    for _, run in sm.iterrows():
+        pvd = ET.parse(two_cases / "vtk" / f"{run['run_id']}.pvd").getroot()
+        sets = pvd.findall("./Collection/DataSet")
+        fluid = [s for s in sets if s.get("part") == "0"]
+        assert [float(s.get("timestep")) for s in fluid] == [pytest.approx(run["t_end"])]
+        mesh = meshio.read(two_cases / "vtk" / fluid[0].get("file"))
+        assert mesh.points.shape == (run["n_particles"], 3)
+        assert {"velocity", "p", "free_surface"} <= set(mesh.point_data)
+        if run["shifter"] == "delta_plus":
+            assert "shift" in mesh.point_data and np.abs(mesh.point_data["shift"]).max() > 0
+        walled = [s for s in sets if s.get("part") == "1"]
+        assert bool(walled) == (run["case"] == "hydrostatic_tank")
+    bad = shiftbench("export", str(Path(two_cases) / "nope"), "--vtk")
+    assert bad.returncode == 2 and "holds no particle snapshots" in bad.stderr
