@@ -102,6 +102,13 @@ def min_image(d, length, inv_length):
     return d - length * np.rint(d * inv_length)
 
 
+@njit(cache=True, inline="always")
+def separation(x, y, i, j, px, py, ipx, ipy):
+    """(x_i - x_j, y_i - y_j) [m], with the minimum image on the periodic axes of
+    :func:`period_terms` (the open axes' terms None)."""
+    return min_image(x[i] - x[j], px, ipx), min_image(y[i] - y[j], py, ipy)
+
+
 def period_terms(period):
     """(Lx, Ly, 1/Lx, 1/Ly) from a neighbour list's ``period`` (zeros for an open axis of a
     periodic box), or four Nones for an open domain (``period`` None)."""

@@ -189,13 +189,12 @@ def _transport_correction(data, vol, mass, ptr, idx, period, h, scale, du):
     x, y = data[0], data[1]
     px, py, ipx, ipy = kernels.period_terms(period)
     for i in prange(x.shape[0]):
-        xi, yi, vi2 = x[i], y[i], vol[i] * vol[i]
+        vi2 = vol[i] * vol[i]
         sx = 0.0
         sy = 0.0
         for k in range(ptr[i], ptr[i + 1]):
             j = idx[k]
-            rx = kernels.min_image(xi - x[j], px, ipx)
-            ry = kernels.min_image(yi - y[j], py, ipy)
+            rx, ry = kernels.separation(x, y, i, j, px, py, ipx, ipy)
             g = (vi2 + vol[j] * vol[j]) * kernels.dw_over_r(math.sqrt(rx * rx + ry * ry), h)
             sx += g * rx
             sy += g * ry
@@ -215,8 +214,7 @@ def _neighbour_mean_pressure(data, p, ptr, idx, period, h, p_mean):
         count = 1.0
         for k in range(ptr[i], ptr[i + 1]):
             j = idx[k]
-            rx = kernels.min_image(x[i] - x[j], px, ipx)
-            ry = kernels.min_image(y[i] - y[j], py, ipy)
+            rx, ry = kernels.separation(x, y, i, j, px, py, ipx, ipy)
             if rx * rx + ry * ry < reach2:
                 total += p[j]
                 count += 1.0
