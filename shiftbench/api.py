@@ -491,6 +491,16 @@ class Case(Component):
     #: or "clip" (set to 0: for flows in air that cannot carry tension); `wcsph.negative_pressure`
     #: overrides it
     negative_pressure: ClassVar[str] = "keep"
+    #: (length, per_dx): the resolution in the case's own length scale, e.g. ("H",
+    #: "H_over_dx"): a parameter per_dx > 0 sets dx = length / per_dx (0 leaves dx as given)
+    resolution: ClassVar[tuple[str, str] | None] = None
+
+    def __init__(self, **overrides: Any) -> None:
+        super().__init__(**overrides)
+        if self.resolution is not None:
+            length, per_dx = self.resolution
+            if getattr(self, per_dx) > 0:
+                self.dx = self.params["dx"] = getattr(self, length) / getattr(self, per_dx)
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)

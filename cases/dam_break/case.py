@@ -101,11 +101,10 @@ class DamBreak(Case):
     summary = ("front_position_error", "probe_pressure_error", "mechanical_energy_loss")
     default_suite = "dam_break"
     has_walls = True
+    resolution = ("H", "H_over_dx")
 
     def __init__(self, **overrides) -> None:
         super().__init__(**overrides)
-        if self.H_over_dx > 0:
-            self.dx = self.params["dx"] = self.H / self.H_over_dx
         # readings and snapshots at the instants of Marrone et al.'s figures, in seconds
         self.sample_instants = tuple(s * self.time_scale for s in FIGURE_INSTANTS)
 

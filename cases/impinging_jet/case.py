@@ -89,11 +89,10 @@ class ImpingingJet(Case):
     summary = ("plate_pressure_error_l1", "plate_pressure_noise", "plate_force_error")
     default_suite = "impinging_jet"
     has_walls = True
+    resolution = ("B", "B_over_dx")
 
     def __init__(self, **overrides) -> None:
         super().__init__(**overrides)
-        if self.B_over_dx > 0:
-            self.dx = self.params["dx"] = self.B / self.B_over_dx
         tau = self.B / self.U
         self.sample_instants = tuple(s * tau for s in (1.0, self.window_start, 6.0)
                                      if s * tau < self.t_end)

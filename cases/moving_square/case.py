@@ -67,11 +67,7 @@ class MovingSquare(Case):
     summary = ("drag_coefficient", "drag_coefficient_mean", "drag_noise", "lift_coefficient")
     default_suite = "moving_square"
     has_walls = True
-
-    def __init__(self, **overrides) -> None:
-        super().__init__(**overrides)
-        if self.D_over_dx > 0:
-            self.dx = self.params["dx"] = self.D / self.D_over_dx
+    resolution = ("D", "D_over_dx")
 
     @property
     def c0(self) -> float:
