@@ -134,7 +134,9 @@ def _parser() -> argparse.ArgumentParser:
     exp.add_argument("--output", help="where to write them (default RESULTS/vtk)")
 
     rep = add("report", help="tables and figures from a results folder")
-    rep.add_argument("results", help="folder with timeseries.parquet and summary.parquet")
+    rep.add_argument("results", nargs="+",
+                     help="folder with timeseries.parquet and summary.parquet; several are "
+                          "reported as one (one scorecard across their cases; --output needed)")
     rep.add_argument("--output", help="report folder (default RESULTS/report)")
     rep.add_argument("--baseline", metavar="LABEL",
                      help="method relative CPU times divide by (default: as the runs declared)")
@@ -576,13 +578,17 @@ def _warn(text: str) -> None:
 
 def _cmd_report(args, registry) -> int:
     from shiftbench import report
-    src = Path(args.results)
-    if not (src / results.SUMMARY).exists():  # no time series: every run failed before a sample
-        raise UsageError(f"'{src}' holds no shiftbench tables (no {results.SUMMARY})")
-    results.check_tables(src)
-    out = _output(args.output) if args.output is not None else src / "report"
+    folders = [Path(f) for f in args.results]
+    for src in folders:
+        if not (src / results.SUMMARY).exists():  # every run failed before a sample
+            raise UsageError(f"'{src}' holds no shiftbench tables (no {results.SUMMARY})")
+        results.check_tables(src)
+    if len(folders) > 1 and args.output is None:
+        raise UsageError("a report of several results folders needs --output REPORTDIR")
+    out = _output(args.output) if args.output is not None else folders[0] / "report"
     _writable(out)
-    where = report.build(src, out, registry, " ".join(["shiftbench", *sys.argv[1:]]),
+    where = report.build(folders if len(folders) > 1 else folders[0], out, registry,
+                         " ".join(["shiftbench", *sys.argv[1:]]),
                          args.baseline, note=_warn, particle_fields=args.particle_field)
     print(f"report written to {where}/")
     return 0

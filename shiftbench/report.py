@@ -138,11 +138,17 @@ class CaseReport:
         except Exception:  # parameters renamed since the run: no overlay rather than no report
             return None
 
+    def source(self, run_id: str) -> Path:
+        """The results folder a run's tables and snapshots come from."""
+        if SOURCE in self.sm.columns:
+            return Path(self.sm.loc[self.sm["run_id"] == run_id, SOURCE].iloc[0])
+        return self.results_dir
+
     def snapshot(self, run_id: str, t: float) -> dict | None:
         attempt = None
         if "attempt" in self.sm.columns:
             attempt = self.sm.loc[self.sm["run_id"] == run_id, "attempt"].iloc[0]
-        return results.load_snapshot(self.results_dir, run_id, t,
+        return results.load_snapshot(self.source(run_id), run_id, t,
                                      attempt if isinstance(attempt, str) else None)
 
     def colors(self) -> dict[str, tuple]:
@@ -530,9 +536,8 @@ def timeseries_figures(cr: CaseReport) -> None:
 def snapshot_instants(cr: CaseReport) -> list[float]:
     """The instants with particle snapshots in the results folder (from their keys)."""
     found = set()
-    folder = cr.results_dir / results.SNAPSHOTS
     for run_id in cr.sm["run_id"]:
-        path = folder / f"{run_id}.npz"
+        path = cr.source(run_id) / results.SNAPSHOTS / f"{run_id}.npz"
         if path.exists():
             with np.load(path) as z:
                 found |= {float(k[1:].split("/")[0]) for k in z.files if k.startswith("t")}
@@ -815,18 +820,47 @@ def _machine(sm: pd.DataFrame) -> str:
     return f"{cpu_model()}, {os.cpu_count()} cores (this machine; the tables do not record it)"
 
 
-def build(results_dir: Path, out: Path | None = None, registry=None, command: str = "",
+#: the summary column naming the results folder of a run, when a report reads several
+SOURCE = "_results_dir"
+
+
+def _load_all(folders: list[Path], note=None) -> tuple[pd.DataFrame, pd.DataFrame, dict]:
+    """The tables of several results folders as one (each run keeps its folder in the
+    SOURCE column; a run id found in two folders is taken from the first, with a note)."""
+    parts, invocations = [], []
+    seen: set[str] = set()
+    for folder in folders:
+        ts, sm, meta = results.load(folder)
+        again = set(sm["run_id"]) & seen
+        if again and note is not None:
+            note(f"{len(again)} run(s) of {folder} are also in an earlier folder: taken from "
+                 "there")
+        sm = sm[~sm["run_id"].isin(again)].assign(**{SOURCE: str(folder)})
+        parts.append((ts[ts["run_id"].isin(set(sm["run_id"]))], sm))
+        seen |= set(sm["run_id"])
+        invocations += meta.get("invocations", [])
+    ts = pd.concat([p[0] for p in parts], ignore_index=True)
+    sm = pd.concat([p[1] for p in parts], ignore_index=True)
+    return ts, sm, {"invocations": invocations}
+
+
+
+def build(results_dir, out: Path | None = None, registry=None, command: str = "",
           baseline: str | None = None, note=None, particle_fields=()) -> Path:
-    """Write the report of results_dir into out (default results_dir/report): one set of
-    tables and figures per case (in a subfolder per case when there are several) and
-    index.md. ``baseline`` is the label relative CPU times divide by (default: the
-    invocation's, else the no-op shifter's runs). ``note(text)`` is told of each case
-    reported without its declarations (its plugin is not loaded here)."""
+    """Write the report of results_dir (a folder, or a list of folders read as one) into out
+    (default results_dir/report): one set of tables and figures per case (in a subfolder per
+    case when there are several), the scorecard, index.md and index.html. ``baseline`` is the
+    label relative CPU times divide by (default: the invocation's, else the no-op shifter's
+    runs). ``note(text)`` is told of each case reported without its declarations (its plugin
+    is not loaded here)."""
     from shiftbench.provenance import versions
-    results_dir = Path(results_dir)
+    folders = [Path(f) for f in (results_dir if isinstance(results_dir, (list, tuple))
+                                 else [results_dir])]
+    results_dir = folders[0]
     out = Path(out) if out is not None else results_dir / "report"
     out.mkdir(parents=True, exist_ok=True)
-    ts, sm, meta = results.load(results_dir)
+    ts, sm, meta = (results.load(results_dir) if len(folders) == 1
+                    else _load_all(folders, note))
     sm = sm.assign(label=run_labels(sm, registry).values)
     by_run = dict(zip(sm["run_id"], sm["label"]))
     ts = ts.assign(label=[by_run.get(r, "?") for r in ts["run_id"]])
@@ -869,7 +903,8 @@ def build(results_dir: Path, out: Path | None = None, registry=None, command: st
         + ("* [Scorecard](scorecard.md): every case's headline readings, methods ranked\n"
            if has_card else "")
         + "* [index.html](index.html): this report as one web page\n"
-        f"* results: `{_relative(results_dir, out)}` (relative to this report)\n"
+        f"* results: {', '.join(f'`{_relative(f, out)}`' for f in folders)} (relative to this "
+        "report)\n"
         f"* command: `{_command(command, out)}` (paths relative to this report)\n"
         f"* machine: {_machine(sm)}; numba threads {threads}\n"
         + (f"* baseline of relative CPU times: `{baseline}`\n" if baseline else

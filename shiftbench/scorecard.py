@@ -105,14 +105,15 @@ def markdown(card: pd.DataFrame, references: dict[str, list] | None = None) -> s
     used = []
     for case, refs in references.items():
         for ref in refs:
-            cells, shown = [f"{ref.label} ¹"], False
+            cells, shown, cpu_shown = [f"{ref.label} ¹"], False, False
             for c, h in columns:
                 v = ref.values.get(h, "") if c == case else ""
                 relative = bool(top.loc[top["headline"] == h, "relative"].iloc[0])
                 text = v if isinstance(v, str) else (f"{100 * v:.3g} %" if relative else f"{v:.3g}")
-                cpu = ref.values.get(RELATIVE_CPU) if c == case else None
-                if isinstance(cpu, (int, float)):
+                cpu = ref.values.get(RELATIVE_CPU) if c == case and not cpu_shown else None
+                if isinstance(cpu, (int, float)):  # once per row: it is the method's, not a column's
                     text += f" (CPU ×{cpu:.2f})" if text else f"CPU ×{cpu:.2f}"
+                    cpu_shown = True
                 shown |= bool(text)
                 cells.append(text)
             if shown:
