@@ -138,3 +138,15 @@ def test_snapshots_as_vtk_files(two_cases):
         assert bool(walled) == (run["case"] == "hydrostatic_tank")
     bad = shiftbench("export", str(Path(two_cases) / "nope"), "--vtk")
     assert bad.returncode == 2 and "holds no particle snapshots" in bad.stderr
+
+
+def test_a_report_of_several_folders(two_cases, tmp_path):
+    """`shiftbench report A B --output R` reads the folders as one (a run found twice is
+    taken once, with a note); without --output it is a one-line error."""
+    bad = shiftbench("report", str(two_cases), str(two_cases))
+    assert bad.returncode == 2 and "needs --output" in bad.stderr
+    both = shiftbench("report", str(two_cases), str(two_cases), "--output", str(tmp_path / "r"))
+    assert both.returncode == 0, both.stderr
+    assert "4 run(s) of" in both.stderr and "taken from there" in both.stderr
+    one = pd.read_csv(two_cases / "report" / "scorecard.csv")
+    pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "r" / "scorecard.csv"), one)
