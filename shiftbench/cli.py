@@ -144,6 +144,9 @@ def _parser() -> argparse.ArgumentParser:
                      choices=("speed", "p", "shift"),
                      help="also draw the particles coloured by this field (speed, p, shift); "
                           "repeat for several")
+    rep.add_argument("--html", choices=("embed", "link"), default="embed",
+                     help="index.html with the figures inside it (embed, default: one file) or "
+                          "linking the PNG files beside it (link: a small page)")
     return p
 
 
@@ -589,7 +592,8 @@ def _cmd_report(args, registry) -> int:
     _writable(out)
     where = report.build(folders if len(folders) > 1 else folders[0], out, registry,
                          " ".join(["shiftbench", *sys.argv[1:]]),
-                         args.baseline, note=_warn, particle_fields=args.particle_field)
+                         args.baseline, note=_warn, particle_fields=args.particle_field,
+                         embed_figures=args.html == "embed")
     print(f"report written to {where}/")
     return 0
 

@@ -49,10 +49,13 @@ def _body(path: Path, link_prefix: str) -> str:
     return _markdown(text)
 
 
-def write(out: Path, title: str, sections: list[tuple[str, str, Path, list[str]]]) -> Path:
+def write(out: Path, title: str, sections: list[tuple[str, str, Path, list[str]]],
+          embed: bool = True) -> Path:
     """``out``/index.html from the report's files. ``sections``: (case, description, its
     folder, its figure names) in report order; the scorecard (``out``/scorecard.md) and the
-    index's header (``out``/index.md up to its first case) come first."""
+    index's header (``out``/index.md up to its first case) come first. ``embed``: the
+    figures inside the page (one file to send); False links the PNG files beside it (a page
+    that stays small, e.g. for reports kept in a repository)."""
     parts = [f"<h1>{html.escape(title)}</h1>"]
     nav = ['<a href="#scorecard">scorecard</a>'] if (out / "scorecard.md").exists() else []
     nav += [f'<a href="#{html.escape(case)}">{html.escape(case)}</a>' for case, *_ in sections]
@@ -85,6 +88,6 @@ def write(out: Path, title: str, sections: list[tuple[str, str, Path, list[str]]
             + "\n".join(parts) + "</body></html>\n")
     path = out / "index.html"
     tmp = path.with_suffix(".html.tmp")
-    tmp.write_text(_embed_images(page, out))
+    tmp.write_text(_embed_images(page, out) if embed else page)
     tmp.replace(path)
     return path

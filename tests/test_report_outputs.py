@@ -150,3 +150,13 @@ def test_a_report_of_several_folders(two_cases, tmp_path):
     assert "4 run(s) of" in both.stderr and "taken from there" in both.stderr
     one = pd.read_csv(two_cases / "report" / "scorecard.csv")
     pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "r" / "scorecard.csv"), one)
+
+
+def test_a_linked_page_points_at_the_figure_files(two_cases, tmp_path):
+    """--html link: the same page with every image a relative path to an existing PNG."""
+    out = shiftbench("report", str(two_cases), "--output", str(tmp_path / "r"), "--html", "link")
+    assert out.returncode == 0, out.stderr
+    page = _Page()
+    page.feed((tmp_path / "r" / "index.html").read_text())
+    assert page.images and all(src.endswith(".png") and (tmp_path / "r" / src).is_file()
+                               for src in page.images), page.images
