@@ -7,7 +7,6 @@ them, go to a ``.vtu`` of their own (``<run>_walls_t<time>.vtu``) in the same se
 """
 from __future__ import annotations
 
-import re
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -19,12 +18,6 @@ from shiftbench import results
 _COORDS = ("x", "y")
 _VECTORS = {"velocity": ("u", "v"), "shift": ("shift_x", "shift_y")}
 _WALLS = ("wall_x", "wall_y")
-
-
-def _instants(path: Path) -> list[float]:
-    with np.load(path) as z:
-        found = {m.group(1) for m in (re.match(r"t([^/]+)/", k) for k in z.files) if m}
-    return sorted(float(t) for t in found)
 
 
 def _points(x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -66,7 +59,7 @@ def export_vtk(results_dir: Path, out: Path | None = None) -> list[Path]:
         out.mkdir(parents=True, exist_ok=True)
         root = ET.Element("VTKFile", type="Collection", version="0.1")
         coll = ET.SubElement(root, "Collection")
-        for t in _instants(npz):
+        for t in results.snapshot_times(npz):
             snap = results.load_snapshot(results_dir, run_id, t)
             if not snap or "x" not in snap:
                 continue

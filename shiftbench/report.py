@@ -539,8 +539,7 @@ def snapshot_instants(cr: CaseReport) -> list[float]:
     for run_id in cr.sm["run_id"]:
         path = cr.source(run_id) / results.SNAPSHOTS / f"{run_id}.npz"
         if path.exists():
-            with np.load(path) as z:
-                found |= {float(k[1:].split("/")[0]) for k in z.files if k.startswith("t")}
+            found |= set(results.snapshot_times(path))
     return sorted(found)
 
 

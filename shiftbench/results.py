@@ -195,6 +195,13 @@ def write_snapshots(out: Path, run_id: str, arrays: dict) -> None:
     _atomic(folder / f"{run_id}.npz", lambda p: np.savez_compressed(open(p, "wb"), **arrays))
 
 
+def snapshot_times(path: Path) -> list[float]:
+    """The instants [s] a snapshot file holds (from its keys "t<time>/<field>")."""
+    with np.load(path) as z:
+        return sorted({float(k[1:].split("/")[0]) for k in z.files if k.startswith("t")
+                       and "/" in k})
+
+
 def load_snapshot(out: Path, run_id: str, t: float, attempt: str | None = None) -> dict | None:
     """The snapshot of a run at time t, or None (also when it belongs to another attempt
     than ``attempt``, the one the summary names)."""

@@ -120,9 +120,9 @@ def check_support(case, shifter_cls) -> None:
     box = case.periodic_box()
     needs = [what for what, needed in (("periodic", bool(box) and any(L > 0 for L in box[2:])),
                                        ("walls", type(case).has_walls)) if needed]
-    missing = [what for what in needs if what not in getattr(shifter_cls, "supports", ())]
+    missing = [what for what in needs if what not in shifter_cls.supports]
     if missing:
         raise ParameterError(
             f"shifter {shifter_cls.name} does not declare support for {' and '.join(missing)} "
-            f"(Shifter.supports = {tuple(getattr(shifter_cls, 'supports', ()))}), which "
+            f"(Shifter.supports = {tuple(shifter_cls.supports)}), which "
             f"{case.name} needs; see docs/shifter-contract.md, 'What a shifter supports'")
