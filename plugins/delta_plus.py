@@ -33,7 +33,7 @@ def _ipow(b, n):
     return out
 
 
-def _wall_shift_sum(walls, wrho, i, xi, yi, rhoi, px, py, ipx, ipy, h, w_dx, R, n_exp):
+def _wall_shift_sum(walls, wrho, i, xi, yi, rhoi, box, h, w_dx, R, n_exp):
     """The wall neighbours' share of particle i's shift sum (compiled code only; zeros and
     no code for walls None)."""
     if walls is None:  # the pure-Python run of a fluid-only loop (shiftbench.selfcheck)
@@ -42,18 +42,16 @@ def _wall_shift_sum(walls, wrho, i, xi, yi, rhoi, px, py, ipx, ipy, h, w_dx, R, 
 
 
 @overload(_wall_shift_sum, inline="always")
-def _wall_shift_sum_typed(walls, wrho, i, xi, yi, rhoi, px, py, ipx, ipy, h, w_dx, R, n_exp):
+def _wall_shift_sum_typed(walls, wrho, i, xi, yi, rhoi, box, h, w_dx, R, n_exp):
     if isinstance(walls, types.NoneType):
-        return lambda walls, wrho, i, xi, yi, rhoi, px, py, ipx, ipy, h, w_dx, R, n_exp: (0.0, 0.0)
+        return lambda walls, wrho, i, xi, yi, rhoi, box, h, w_dx, R, n_exp: (0.0, 0.0)
 
-    def impl(walls, wrho, i, xi, yi, rhoi, px, py, ipx, ipy, h, w_dx, R, n_exp):
+    def impl(walls, wrho, i, xi, yi, rhoi, box, h, w_dx, R, n_exp):
         wx, wy, wvol, wptr, widx = walls
         sx = sy = 0.0
         for k in range(wptr[i], wptr[i + 1]):
             j = widx[k]
-            rx = kernels.min_image(xi - wx[j], px, ipx)
-            ry = kernels.min_image(yi - wy[j], py, ipy)
-            r = math.sqrt(rx * rx + ry * ry)
+            rx, ry, r = kernels.pair(xi, yi, wx[j], wy[j], box)
             f = (1.0 + R * _ipow(kernels.w_clipped(r, h) / w_dx, n_exp)) * \
                 kernels.dw_over_r(r, h) * wvol[j] * wrho[j] / (rhoi + wrho[j])
             sx += f * rx
@@ -74,7 +72,7 @@ def delta_plus_displacement(data, mass, vol, ptr, idx, period, walls, wrho, h, w
     summed like fluid ones, so the fluid next to a wall sees a full support and is pushed
     away from it, not into it."""
     x, y, rho = data[0], data[1], data[4]
-    px, py, ipx, ipy = kernels.period_terms(period)
+    box = kernels.period_terms(period)
     for i in prange(x.shape[0]):
         vol[i] = mass[i] / rho[i]
     for i in prange(x.shape[0]):
@@ -88,9 +86,7 @@ def delta_plus_displacement(data, mass, vol, ptr, idx, period, walls, wrho, h, w
         myy = 0.0
         for k in range(ptr[i], ptr[i + 1]):
             j = idx[k]
-            rx = kernels.min_image(xi - x[j], px, ipx)
-            ry = kernels.min_image(yi - y[j], py, ipy)
-            r = math.sqrt(rx * rx + ry * ry)
+            rx, ry, r = kernels.pair(xi, yi, x[j], y[j], box)
             ratio = kernels.w_clipped(r, h) / w_dx
             dw = kernels.dw_over_r(r, h)
             f = (1.0 + R * _ipow(ratio, n_exp)) * dw * mass[j] / (rhoi + rho[j])
@@ -104,9 +100,9 @@ def delta_plus_displacement(data, mass, vol, ptr, idx, period, walls, wrho, h, w
             mxx -= fx * rx
             mxy -= fx * ry
             myy -= fy * ry
-        wsx, wsy = _wall_shift_sum(walls, wrho, i, xi, yi, rhoi, px, py, ipx, ipy, h, w_dx, R,
+        wsx, wsy = _wall_shift_sum(walls, wrho, i, xi, yi, rhoi, box, h, w_dx, R,
                                    n_exp)
-        _, gxw, gyw, mxxw, mxyw, myyw = wall_sums(walls, xi, yi, px, py, ipx, ipy, h, i)
+        _, gxw, gyw, mxxw, mxyw, myyw = wall_sums(walls, xi, yi, box, h, i)
         sx += wsx
         sy += wsy
         gx += gxw

@@ -456,6 +456,20 @@ class MeasureContext:
         return self.forces.get(body, (0.0, 0.0, 0.0, 0.0))
 
 
+#: h / dx, the smoothing length over the particle spacing: the parameter every built-in case
+#: declares under the name ``h_over_dx`` (Case.h reads it)
+SMOOTHING_RATIO = Parameter(1.5, "-", "smoothing length over spacing", low=1.0, high=3.0)
+
+
+def resolution_parameters(dx: float, per_dx: str, meaning: str) -> dict[str, Parameter]:
+    """The two parameters of a case with ``resolution = (length, per_dx)``: the spacing
+    ``dx`` [m] (default ``dx``) and ``per_dx``, the resolution in the case's own length
+    (``meaning``, e.g. "particles per column height"), which sets dx when > 0."""
+    return {"dx": Parameter(dx, "m", f"particle spacing (ignored if {per_dx} > 0)", low=0.0,
+                            low_open=True),
+            per_dx: Parameter(0.0, "-", f"resolution as {meaning}; 0: use dx", low=0.0)}
+
+
 class Case(Component):
     """A test case: initial state, body force, exact solution and what it measures.
 
@@ -528,6 +542,20 @@ class Case(Component):
         super().__init_subclass__(**kwargs)
         if "h" in cls.parameters and isinstance(getattr(cls, "h", None), property):
             cls.h = None  # a declared parameter h replaces the default property
+
+    def require_spacings(self, length: str, at_least: float, whole: bool = False,
+                         size: float | None = None) -> None:
+        """Raise ParameterError unless ``length`` (a parameter's name, or a label for
+        ``size`` [m]) holds at least ``at_least`` particle spacings and, with ``whole``, a
+        whole number of them (a box or a body made of lattice cells)."""
+        size = getattr(self, length) if size is None else size
+        n = size / self.dx
+        if n < at_least:
+            raise ParameterError(f"dx = {self.dx:g} m is too coarse for {self.name}: need "
+                                 f"{length}/dx >= {at_least:g} (dx <= {size / at_least:g} m)")
+        if whole and abs(n - round(n)) > 1e-9 * max(n, 1.0):
+            raise ParameterError(f"{self.name}: {length} / dx = {n:g} must be a whole number "
+                                 "(the lattice must fill it)")
 
     @property
     def h(self) -> float:

@@ -5,7 +5,6 @@ Bad input is reported as one line on stderr with exit code 2, never a traceback.
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import sys
 import time
@@ -17,7 +16,7 @@ from shiftbench.registry import KINDS, load
 from shiftbench.limits import ALLOW_LARGE
 from shiftbench.provenance import versions
 from shiftbench.runner import execute
-from shiftbench.spec import RunSpec, build_components, canonical, parse_variant, unique
+from shiftbench.spec import RunSpec, canonical, parse_variant, unique
 
 EXIT_USAGE = 2
 
@@ -84,9 +83,10 @@ def _parser() -> argparse.ArgumentParser:
     su.add_argument("--config", metavar="FILE", help="the suite's TOML run file (instead of SUITE)")
     prof = su.add_mutually_exclusive_group()
     prof.add_argument("--quick", dest="profile", action="store_const", const="quick",
-                      help="coarse profile, a few minutes on 2 cores (default)")
+                      help="the suite's profile 'quick', where it defines one (a suite's "
+                      "default_profile applies without a profile flag)")
     prof.add_argument("--paper", dest="profile", action="store_const", const="paper",
-                      help="the paper's resolution (Table I exactly); hours")
+                      help="the suite's profile 'paper', where it defines one")
     prof.add_argument("--profile", dest="profile", help="another profile of the run file")
     su.add_argument("--all", action="store_true", help="every registered shifter")
     su.add_argument("--shifter", action="append", metavar="NAME",
@@ -688,9 +688,12 @@ def main(argv: list[str] | None = None) -> int:
 def entry() -> None:
     """The console script: main(), then exit at once. A thread a plugin left running must not
     keep a finished command alive (the interpreter would wait for it at shutdown)."""
-    code = main()
-    sys.stdout.flush()
-    sys.stderr.flush()
+    try:
+        code = main()
+        sys.stdout.flush()
+        sys.stderr.flush()
+    except BrokenPipeError:  # output piped into a reader that stopped (`| head`): no traceback
+        code = 0
     os._exit(code)
 
 

@@ -49,14 +49,13 @@ LAMBDA_BAND = 0.75
 @njit(cache=True, parallel=True)
 def _count_blocks(x, y, ptr, idx, period, h, rows, slot, counts):
     support2 = 4.0 * h * h
-    px, py, ipx, ipy = kernels.period_terms(period)
+    box = kernels.period_terms(period)
     for a in prange(rows.shape[0]):
         i = rows[a]
         c = 1
         for k in range(ptr[i], ptr[i + 1]):
             j = idx[k]
-            rx = kernels.min_image(x[i] - x[j], px, ipx)
-            ry = kernels.min_image(y[i] - y[j], py, ipy)
+            rx, ry, _ = kernels.pair(x[i], y[i], x[j], y[j], box)
             if slot[j] >= 0 and rx ** 2 + ry ** 2 < support2:
                 c += 1
         counts[a] = c
@@ -66,7 +65,7 @@ def _count_blocks(x, y, ptr, idx, period, h, rows, slot, counts):
 def _fill_blocks(x, y, ptr, idx, period, h, rows, slot, indptr, indices, data):
     beta = -kernels.d2w(0.0, h)
     support2 = 4.0 * h * h
-    px, py, ipx, ipy = kernels.period_terms(period)
+    box = kernels.period_terms(period)
     for a in prange(rows.shape[0]):
         i = rows[a]
         b = indptr[a]
@@ -76,8 +75,7 @@ def _fill_blocks(x, y, ptr, idx, period, h, rows, slot, indptr, indices, data):
         data[b, 2] = beta
         for k in range(ptr[i], ptr[i + 1]):
             j = idx[k]
-            rx = kernels.min_image(x[i] - x[j], px, ipx)
-            ry = kernels.min_image(y[i] - y[j], py, ipy)
+            rx, ry, _ = kernels.pair(x[i], y[i], x[j], y[j], box)
             if slot[j] >= 0 and rx * rx + ry * ry < support2:
                 b += 1
                 hxx, hxy, hyy = kernels.hessian(rx, ry, h)
@@ -398,14 +396,13 @@ def _project(g, sel, rows, normal):
 
 @njit(cache=True, parallel=True)
 def _wall_within_kernel(x, y, period, wx, wy, wptr, widx, h, rows, out):
-    px, py, ipx, ipy = kernels.period_terms(period)
+    box = kernels.period_terms(period)
     support2 = 4.0 * h * h
     for a in prange(rows.shape[0]):
         i = rows[a]
         for k in range(wptr[i], wptr[i + 1]):
             w = widx[k]
-            rx = kernels.min_image(x[i] - wx[w], px, ipx)
-            ry = kernels.min_image(y[i] - wy[w], py, ipy)
+            rx, ry, _ = kernels.pair(x[i], y[i], wx[w], wy[w], box)
             if rx * rx + ry * ry < support2:
                 out[i] = True
                 break
@@ -432,15 +429,14 @@ def _regrid(s, rows, new_rows, n):
 
 @njit(cache=True, parallel=True)
 def _depth_kernel(x, y, ptr, idx, period, fs, dx, rows, out):
-    px, py, ipx, ipy = kernels.period_terms(period)
+    box = kernels.period_terms(period)
     for a in prange(rows.shape[0]):
         i = rows[a]
         best = 1e300
         for k in range(ptr[i], ptr[i + 1]):
             j = idx[k]
             if fs[j]:
-                rx = kernels.min_image(x[i] - x[j], px, ipx)
-                ry = kernels.min_image(y[i] - y[j], py, ipy)
+                rx, ry, _ = kernels.pair(x[i], y[i], x[j], y[j], box)
                 best = min(best, rx ** 2 + ry ** 2)
         # layer 1 at least: a non-surface particle closer than dx/2 to a surface particle is
         # a second-layer particle out of place, not part of the surface layer

@@ -103,10 +103,15 @@ def min_image(d, length, inv_length):
 
 
 @njit(cache=True, inline="always")
-def separation(x, y, i, j, px, py, ipx, ipy):
-    """(x_i - x_j, y_i - y_j) [m], with the minimum image on the periodic axes of
-    :func:`period_terms` (the open axes' terms None)."""
-    return min_image(x[i] - x[j], px, ipx), min_image(y[i] - y[j], py, ipy)
+def pair(xi, yi, xj, yj, box):
+    """The geometry every pair loop starts from: (rx, ry, r) [m] with rx = x_i - x_j and
+    ry = y_i - y_j taken to their minimum image on the periodic axes of ``box`` (the tuple
+    of :func:`period_terms`; an open axis or an open domain leaves them as they are) and
+    r = |(rx, ry)| (docs/equations.md §8). Inlined: a loop that does not use r does not
+    compute it."""
+    rx = min_image(xi - xj, box[0], box[2])
+    ry = min_image(yi - yj, box[1], box[3])
+    return rx, ry, math.sqrt(rx * rx + ry * ry)
 
 
 def period_terms(period):

@@ -296,10 +296,9 @@ def max_displacement(pos, ref, period):
     """max_i |pos_i - ref_i| [m] for (2, N) arrays, minimum image on periodic axes (a
     parallel max reduction, no temporaries)."""
     best = 0.0
-    px, py, ipx, ipy = kernels.period_terms(period)
+    box = kernels.period_terms(period)
     for i in prange(pos.shape[1]):
-        dx = kernels.min_image(pos[0, i] - ref[0, i], px, ipx)
-        dy = kernels.min_image(pos[1, i] - ref[1, i], py, ipy)
+        dx, dy, _ = kernels.pair(pos[0, i], pos[1, i], ref[0, i], ref[1, i], box)
         best = max(best, dx * dx + dy * dy)
     return math.sqrt(best)
 
@@ -310,13 +309,12 @@ def count_within(x, y, ptr, idx, period, radius):
     n = x.shape[0]
     counts = np.zeros(n, np.int64)
     r2 = radius * radius
-    px, py, ipx, ipy = kernels.period_terms(period)
+    box = kernels.period_terms(period)
     for i in prange(n):
         c = 0
         for k in range(ptr[i], ptr[i + 1]):
             j = idx[k]
-            dx = kernels.min_image(x[i] - x[j], px, ipx)
-            dy = kernels.min_image(y[i] - y[j], py, ipy)
+            dx, dy, _ = kernels.pair(x[i], y[i], x[j], y[j], box)
             if dx * dx + dy * dy < r2:
                 c += 1
         counts[i] = c

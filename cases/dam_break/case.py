@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 
 from shiftbench import hookimpl
-from shiftbench.api import (Case, MeasureContext, Metric, Parameter, ParameterError, ParticleState,
-                           Reading, WallParticles)
+from shiftbench.api import (SMOOTHING_RATIO, Case, MeasureContext, Metric, Parameter, ParticleState,
+                            Reading, WallParticles, resolution_parameters)
 from shiftbench.geometry import lattice_rectangle, tank_walls
 from shiftbench.probes import shepard_mean
 
@@ -43,10 +43,7 @@ class DamBreak(Case):
     name = "dam_break"
     description = "2D dam break (Colagrossi & Landrini 2003, Marrone 2011): walls, violent impact"
     parameters = {
-        "dx": Parameter(0.012, "m", "particle spacing (ignored if H_over_dx > 0)", low=0.0,
-                        low_open=True),
-        "H_over_dx": Parameter(0.0, "-", "resolution as particles per column height; 0: use dx",
-                               low=0.0),
+        **resolution_parameters(0.012, "H_over_dx", "particles per column height"),
         "t_end": Parameter(1.735, "s", "end time (default t sqrt(g/H) = 7 at H = 0.6 m)",
                            low=0.0, low_open=True),
         "H": Parameter(0.6, "m", "column height (0.6 m in Buchner's experiment)", low=0.0,
@@ -62,7 +59,7 @@ class DamBreak(Case):
                                         "top (open and 3 H high, single particles of the "
                                         "run-up left over the far wall at H/dx = 20, and "
                                         "reached 6 H: measured)", low=1.5),
-        "h_over_dx": Parameter(1.5, "-", "smoothing length over spacing", low=1.0, high=3.0),
+        "h_over_dx": SMOOTHING_RATIO,
     }
     #: free-slip as in Marrone et al. (2011): with the artificial viscosity (alpha = 0.02 is a
     #: nu 3-4 orders above water's) a no-slip bottom slowed the front (H/dx = 20: front error
@@ -132,9 +129,7 @@ class DamBreak(Case):
         return self.tank_length_over_H * self.H
 
     def check(self) -> None:
-        if self.H / self.dx < 10:
-            raise ParameterError(f"dx = {self.dx:g} m is too coarse for {self.name}: need "
-                                 f"H/dx >= 10 (dx <= {self.H / 10:g} m)")
+        self.require_spacings("H", 10)
 
     def estimated_particles(self) -> int:
         n = round(self.H / self.dx)

@@ -19,7 +19,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from shiftbench import hookimpl
-from shiftbench.api import (Case, MeasureContext, Metric, Parameter, ParameterError, ParticleState,
+from shiftbench.api import (SMOOTHING_RATIO, Case, MeasureContext, Metric, Parameter, ParameterError, ParticleState,
                            Reading)
 from shiftbench.geometry import ellipse_axes, ellipse_outline, lattice_disk
 
@@ -52,7 +52,7 @@ class EllipticalDrop(Case):
         # bounds that keep the exact solution's ODE and the time scale 1/A0 finite
         "A0": Parameter(100.0, "1/s", "initial strain rate (u = -A0 x, v = A0 y)",
                         low=1e-6, high=1e6),
-        "h_over_dx": Parameter(1.5, "-", "smoothing length over spacing", low=1.0, high=3.0),
+        "h_over_dx": SMOOTHING_RATIO,
         "c0": Parameter(1400.0, "m/s", "artificial speed of sound", low=0.0, low_open=True),
         "rho0": Parameter(1.0, "kg/m^3", "reference density", low=0.0, low_open=True),
         "lattice_offset": Parameter(0.0, "dx", "lattice nodes at (k + offset) dx: 0 puts one "

@@ -12,7 +12,7 @@ import math
 import numpy as np
 
 from shiftbench import hookimpl
-from shiftbench.api import (Case, MeasureContext, Metric, Parameter, ParameterError, ParticleState,
+from shiftbench.api import (SMOOTHING_RATIO, Case, MeasureContext, Metric, Parameter, ParticleState,
                            Reading, WallParticles)
 from shiftbench.geometry import lattice_rectangle, tank_walls
 
@@ -33,7 +33,7 @@ class HydrostaticTank(Case):
         "c0_over_sqrt_gH": Parameter(10.0, "-", "speed of sound over sqrt(g H)", low=1.0),
         "alpha": Parameter(0.02, "-", "artificial viscosity alpha (set as nu = alpha h c0 / 8)",
                            low=0.0),
-        "h_over_dx": Parameter(1.5, "-", "smoothing length over spacing", low=1.0, high=3.0),
+        "h_over_dx": SMOOTHING_RATIO,
     }
     #: the dam break's wall condition, so that this case checks the walls it runs on
     wall_slip = "free_slip"
@@ -83,9 +83,7 @@ class HydrostaticTank(Case):
         return math.ceil(2.0 * self.h / self.dx - 1e-9)
 
     def check(self) -> None:
-        if self.H / self.dx < 4:
-            raise ParameterError(f"dx = {self.dx:g} m is too coarse for {self.name}: need "
-                                 f"dx <= H/4 = {self.H / 4:g} m")
+        self.require_spacings("H", 4)
 
     def estimated_particles(self) -> int:
         return int(round(self.W / self.dx) * round(self.H / self.dx))

@@ -13,8 +13,9 @@ import math
 import numpy as np
 
 from shiftbench import hookimpl
-from shiftbench.api import (Case, MeasureContext, Metric, Parameter, ParameterError, ParticleState,
-                           Reading, WallParticles)
+from shiftbench.api import (SMOOTHING_RATIO, Case, MeasureContext, Metric, Parameter,
+                            ParameterError, ParticleState, Reading, WallParticles,
+                            resolution_parameters)
 from shiftbench.geometry import lattice_rectangle
 from shiftbench.probes import shepard_mean
 from shiftbench_cases.impinging_jet.free_streamline import pressure_coefficient
@@ -34,10 +35,7 @@ class ImpingingJet(Case):
     name = "impinging_jet"
     description = "plane jet on a flat plate against the free-streamline solution (finite jet)"
     parameters = {
-        "dx": Parameter(0.05, "m", "particle spacing (ignored if B_over_dx > 0)", low=0.0,
-                        low_open=True),
-        "B_over_dx": Parameter(0.0, "-", "resolution as particles across the jet; 0: use dx",
-                               low=0.0),
+        **resolution_parameters(0.05, "B_over_dx", "particles across the jet"),
         "t_end": Parameter(9.0, "s", "end time (the window's end at the defaults)", low=0.0,
                            low_open=True),
         "B": Parameter(1.0, "m", "jet width", low=0.0, low_open=True),
@@ -53,7 +51,7 @@ class ImpingingJet(Case):
                                "U^2 / 2 c0^2 = 0.5 % at the stagnation point)", low=5.0),
         "alpha": Parameter(0.02, "-", "artificial viscosity alpha, set as nu = alpha h c0 / 8",
                            low=0.0),
-        "h_over_dx": Parameter(1.5, "-", "smoothing length over spacing", low=1.0, high=3.0),
+        "h_over_dx": SMOOTHING_RATIO,
     }
     #: the free-streamline solution is inviscid: the plate is free-slip
     wall_slip = "free_slip"
@@ -112,14 +110,10 @@ class ImpingingJet(Case):
         return 0.5 * self.rho0 * self.U ** 2
 
     def check(self) -> None:
-        if self.B / self.dx < 4:
-            raise ParameterError(f"dx = {self.dx:g} m is too coarse for {self.name}: need "
-                                 f"B/dx >= 4 (dx <= {self.B / 4:g} m)")
-        for name in ("B", "plate_half_width_over_B", "jet_length_over_B"):
-            extent = getattr(self, name) * (1.0 if name == "B" else self.B)
-            if abs(extent / self.dx - round(extent / self.dx)) > 1e-6:
-                raise ParameterError(f"{self.name}: {name} gives {extent / self.dx:g} spacings, "
-                                     "not a whole number (jet and plate are lattice cells)")
+        self.require_spacings("B", 4, whole=True)  # jet and plate are lattice cells
+        self.require_spacings("plate half width", 0, whole=True,
+                              size=self.plate_half_width_over_B * self.B)
+        self.require_spacings("jet length", 0, whole=True, size=self.jet_length_over_B * self.B)
         if not self.window_start < self.window_end <= self.jet_length_over_B - 2.0:
             raise ParameterError(f"{self.name}: need window_start < window_end <= "
                                  f"jet_length_over_B - 2 = {self.jet_length_over_B - 2.0:g} B/U; "

@@ -13,8 +13,8 @@ import math
 import numpy as np
 
 from shiftbench import hookimpl
-from shiftbench.api import (Case, MeasureContext, Metric, Parameter, ParameterError, ParticleState,
-                           Reading, WallParticles)
+from shiftbench.api import (SMOOTHING_RATIO, Case, MeasureContext, Metric, Parameter, ParticleState,
+                            Reading, WallParticles, resolution_parameters)
 from shiftbench.geometry import lattice_rectangle, tank_walls
 
 #: PySPH's Gaussian fit of the SPHERIC test-6 acceleration, in units of U and D
@@ -27,10 +27,7 @@ class MovingSquare(Case):
     name = "moving_square"
     description = "SPHERIC test 6: a square moving through a closed tank (Re = 50/100/150)"
     parameters = {
-        "dx": Parameter(0.05, "m", "particle spacing (ignored if D_over_dx > 0)", low=0.0,
-                        low_open=True),
-        "D_over_dx": Parameter(0.0, "-", "resolution as particles per square side; 0: use dx",
-                               low=0.0),
+        **resolution_parameters(0.05, "D_over_dx", "particles per square side"),
         "t_end": Parameter(8.0, "s", "end time (8 D/U as in PySPH's example: the square's "
                            "front is then 0.53 D from the far wall)", low=0.0, low_open=True),
         "Re": Parameter(100.0, "-", "Reynolds number U D / nu", low=0.0, low_open=True),
@@ -38,7 +35,7 @@ class MovingSquare(Case):
         "U": Parameter(1.0, "m/s", "final speed of the square", low=0.0, low_open=True),
         "rho0": Parameter(1.0, "kg/m^3", "reference density", low=0.0, low_open=True),
         "c0_over_U": Parameter(20.0, "-", "speed of sound over U", low=5.0),
-        "h_over_dx": Parameter(1.5, "-", "smoothing length over spacing", low=1.0, high=3.0),
+        "h_over_dx": SMOOTHING_RATIO,
     }
     wall_slip = "no_slip"
     sample_dt = 0.05
@@ -79,12 +76,7 @@ class MovingSquare(Case):
         return self.U * self.D / self.Re
 
     def check(self) -> None:
-        if self.D / self.dx < 4:
-            raise ParameterError(f"dx = {self.dx:g} m is too coarse for {self.name}: need "
-                                 f"D/dx >= 4 (dx <= {self.D / 4:g} m)")
-        if abs(self.D / self.dx - round(self.D / self.dx)) > 1e-9:
-            raise ParameterError(f"{self.name}: D / dx = {self.D / self.dx:g} must be a whole "
-                                 "number (the square is made of lattice cells)")
+        self.require_spacings("D", 4, whole=True)  # the square is made of lattice cells
 
     def estimated_particles(self) -> int:
         n = round(self.D / self.dx)

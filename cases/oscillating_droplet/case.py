@@ -18,7 +18,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from shiftbench import hookimpl
-from shiftbench.api import (Case, Comparison, MeasureContext, Metric, Parameter, ParameterError,
+from shiftbench.api import (SMOOTHING_RATIO, Case, Comparison, MeasureContext, Metric, Parameter, ParameterError,
                            ParticleState, Reading, Reference)
 from shiftbench.geometry import ellipse_axes, ellipse_outline, lattice_disk
 
@@ -59,7 +59,7 @@ class OscillatingDroplet(Case):
                         low=-1e6, high=1e6),
         "Omega": Parameter(1.0, "1/s", "body-force parameter, f = -Omega^2 x", low=0.0,
                            high=1e6),
-        "h_over_dx": Parameter(1.5, "-", "smoothing length over spacing", low=1.0, high=3.0),
+        "h_over_dx": SMOOTHING_RATIO,
         "c0": Parameter(15.0, "m/s", "artificial speed of sound", low=0.0, low_open=True),
         "rho0": Parameter(1000.0, "kg/m^3", "reference density", low=0.0, low_open=True),
         "U": Parameter(1.0, "m/s", "reference velocity (Table I)", low=0.0, low_open=True),

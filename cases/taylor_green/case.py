@@ -16,7 +16,7 @@ import math
 import numpy as np
 
 from shiftbench import hookimpl
-from shiftbench.api import (Case, MeasureContext, Metric, Parameter, ParameterError, ParticleState,
+from shiftbench.api import (SMOOTHING_RATIO, Case, MeasureContext, Metric, Parameter, ParticleState,
                            Reading)
 
 
@@ -34,7 +34,7 @@ class TaylorGreen(Case):
         "Re": Parameter(100.0, "-", "Reynolds number U L / nu", low=0.0, low_open=True),
         "rho0": Parameter(1.0, "kg/m^3", "reference density", low=0.0, low_open=True),
         "c0": Parameter(10.0, "m/s", "artificial speed of sound (10 U)", low=0.0, low_open=True),
-        "h_over_dx": Parameter(1.5, "-", "smoothing length over spacing", low=1.0, high=3.0),
+        "h_over_dx": SMOOTHING_RATIO,
         "perturb": Parameter(0.0, "dx", "initial lattice perturbation: uniform in +-perturb dx "
                              "per coordinate", low=0.0, high=0.5),
         "seed": Parameter(0, "-", "seed of the perturbation", low=0),
@@ -105,12 +105,7 @@ class TaylorGreen(Case):
         return int(round(self.L / self.dx))
 
     def check(self) -> None:
-        if abs(self.n_side * self.dx - self.L) > 1e-9 * self.L:
-            raise ParameterError(f"{self.name}: L / dx = {self.L / self.dx:g} must be a whole "
-                                 "number (the lattice must fill the periodic box)")
-        if self.n_side < 10:
-            raise ParameterError(f"dx = {self.dx:g} m is too coarse for {self.name}: "
-                                 f"need dx <= L/10 = {self.L / 10:g} m")
+        self.require_spacings("L", 10, whole=True)  # the lattice fills the periodic box
 
     def periodic_box(self):
         return (0.0, 0.0, self.L, self.L)

@@ -6,7 +6,6 @@ for phi = u, v, rho, with the renormalised gradient (Randles & Libersky 1996) ev
 the positions before the shift; free-surface particles are left as they are. Off by
 default for every shifter (delta-plus-SPH, Sun et al. 2017, does not interpolate).
 """
-import math
 
 import numpy as np
 from numba import njit, prange
@@ -28,7 +27,7 @@ def _apply(lmat, i, gx, gy, dr):
 def _correct(data, vol, ptr, idx, period, h, lmat, dr, skip, out):
     """out[2:5] = corrected u, v, rho (out[0:2] untouched)."""
     x, y, u, v, rho = data[0], data[1], data[2], data[3], data[4]
-    px, py, ipx, ipy = kernels.period_terms(period)
+    box = kernels.period_terms(period)
     for i in prange(x.shape[0]):
         out[2, i], out[3, i], out[4, i] = u[i], v[i], rho[i]
         if skip[i] or (dr[0, i] == 0.0 and dr[1, i] == 0.0):
@@ -36,9 +35,8 @@ def _correct(data, vol, ptr, idx, period, h, lmat, dr, skip, out):
         gux = guy = gvx = gvy = grx = gry = 0.0
         for k in range(ptr[i], ptr[i + 1]):
             j = idx[k]
-            rx = kernels.min_image(x[i] - x[j], px, ipx)
-            ry = kernels.min_image(y[i] - y[j], py, ipy)
-            f = vol[j] * kernels.dw_over_r(math.sqrt(rx * rx + ry * ry), h)
+            rx, ry, r = kernels.pair(x[i], y[i], x[j], y[j], box)
+            f = vol[j] * kernels.dw_over_r(r, h)
             du, dv, drho = u[j] - u[i], v[j] - v[i], rho[j] - rho[i]
             gux += du * f * rx
             guy += du * f * ry

@@ -52,7 +52,7 @@ def outward_normal(lxx, lxy, lyy, gx, gy):
 FAST = {"arcp", "contract", "reassoc", "nsz"}
 
 
-def wall_sums(walls, xi, yi, px, py, ipx, ipy, h, i):
+def wall_sums(walls, xi, yi, box, h, i):
     """The wall neighbours' share of fluid particle i's C, grad C and M (c, gx, gy, mxx, mxy,
     myy); ``walls`` is NeighborList.wall_terms, (x_w, y_w, V_w, wall_ptr, wall_idx). Compiled
     code only: for walls None (a case without walls) it is six zeros and compiles away, so
@@ -63,18 +63,16 @@ def wall_sums(walls, xi, yi, px, py, ipx, ipy, h, i):
 
 
 @overload(wall_sums, inline="always")
-def _wall_sums_typed(walls, xi, yi, px, py, ipx, ipy, h, i):
+def _wall_sums_typed(walls, xi, yi, box, h, i):
     if isinstance(walls, types.NoneType):
-        return lambda walls, xi, yi, px, py, ipx, ipy, h, i: (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        return lambda walls, xi, yi, box, h, i: (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
-    def impl(walls, xi, yi, px, py, ipx, ipy, h, i):
+    def impl(walls, xi, yi, box, h, i):
         wx, wy, wvol, wptr, widx = walls
         c = gx = gy = mxx = mxy = myy = 0.0
         for k in range(wptr[i], wptr[i + 1]):
             j = widx[k]
-            rx = kernels.min_image(xi - wx[j], px, ipx)
-            ry = kernels.min_image(yi - wy[j], py, ipy)
-            r = math.sqrt(rx * rx + ry * ry)
+            rx, ry, r = kernels.pair(xi, yi, wx[j], wy[j], box)
             c += wvol[j] * kernels.w_clipped(r, h)
             f = wvol[j] * kernels.dw_over_r(r, h)
             gx += f * rx
@@ -94,7 +92,7 @@ def concentration_sums(x, y, vol, ptr, idx, period, walls, h, c, gradc, lmat, la
     fluid ones, so that a fluid particle on a wall has a full support."""
     n = x.shape[0]
     w0 = kernels.w(0.0, h)
-    px, py, ipx, ipy = kernels.period_terms(period)
+    box = kernels.period_terms(period)
     for i in prange(n):
         ci = vol[i] * w0
         gx = 0.0
@@ -104,9 +102,7 @@ def concentration_sums(x, y, vol, ptr, idx, period, walls, h, c, gradc, lmat, la
         myy = 0.0
         for k in range(ptr[i], ptr[i + 1]):
             j = idx[k]
-            rx = kernels.min_image(x[i] - x[j], px, ipx)
-            ry = kernels.min_image(y[i] - y[j], py, ipy)
-            r = math.sqrt(rx * rx + ry * ry)
+            rx, ry, r = kernels.pair(x[i], y[i], x[j], y[j], box)
             ci += vol[j] * kernels.w_clipped(r, h)
             f = vol[j] * kernels.dw_over_r(r, h)  # grad_i W_ij V_j = f * (rx, ry)
             gx += f * rx
@@ -114,7 +110,7 @@ def concentration_sums(x, y, vol, ptr, idx, period, walls, h, c, gradc, lmat, la
             mxx -= f * rx * rx
             mxy -= f * rx * ry
             myy -= f * ry * ry
-        cw, gxw, gyw, mxxw, mxyw, myyw = wall_sums(walls, x[i], y[i], px, py, ipx, ipy, h, i)
+        cw, gxw, gyw, mxxw, mxyw, myyw = wall_sums(walls, x[i], y[i], box, h, i)
         c[i] = ci + cw
         gradc[0, i] = gx + gxw
         gradc[1, i] = gy + gyw
@@ -130,19 +126,18 @@ def grad_concentration(x, y, vol, ptr, idx, period, walls, h, rows, out):
     of the iterative shifters, which need it on their active rows only; walls as in
     concentration_sums (fixed: their part is the known right-hand side of the implicit
     systems)."""
-    px, py, ipx, ipy = kernels.period_terms(period)
+    box = kernels.period_terms(period)
     for a in prange(rows.shape[0]):
         i = rows[a]
         gx = 0.0
         gy = 0.0
         for k in range(ptr[i], ptr[i + 1]):
             j = idx[k]
-            rx = kernels.min_image(x[i] - x[j], px, ipx)
-            ry = kernels.min_image(y[i] - y[j], py, ipy)
-            f = vol[j] * kernels.dw_over_r(math.sqrt(rx * rx + ry * ry), h)
+            rx, ry, r = kernels.pair(x[i], y[i], x[j], y[j], box)
+            f = vol[j] * kernels.dw_over_r(r, h)
             gx += f * rx
             gy += f * ry
-        _, gxw, gyw, _, _, _ = wall_sums(walls, x[i], y[i], px, py, ipx, ipy, h, i)
+        _, gxw, gyw, _, _, _ = wall_sums(walls, x[i], y[i], box, h, i)
         out[0, a] = gx + gxw
         out[1, a] = gy + gyw
 

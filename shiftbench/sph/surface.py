@@ -8,7 +8,6 @@ surface iff lambda < 0.55.
 Normals: n_i = -L_i grad C_i / |L_i grad C_i| (outward unit vector).
 """
 import functools
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -54,28 +53,26 @@ def normals(gradc, lmat, out):
                                               gradc[1, i])
 
 
-def _wall_in_scan(walls, i, xi, yi, px, py, nx, ny, tx, ty, lx, ly, ilx, ily, h):
+def _wall_in_scan(walls, i, xi, yi, px, py, nx, ny, tx, ty, box, h):
     """True if a wall neighbour of fluid particle i lies in its scan region (centre (px, py),
     normal (nx, ny)); compiled code only, False and no code for walls None."""
     raise NotImplementedError("_wall_in_scan is used inside numba-compiled loops only")
 
 
 @overload(_wall_in_scan, inline="always")
-def _wall_in_scan_typed(walls, i, xi, yi, px, py, nx, ny, tx, ty, lx, ly, ilx, ily, h):
+def _wall_in_scan_typed(walls, i, xi, yi, px, py, nx, ny, tx, ty, box, h):
     if isinstance(walls, types.NoneType):
-        return lambda walls, i, xi, yi, px, py, nx, ny, tx, ty, lx, ly, ilx, ily, h: False
+        return lambda walls, i, xi, yi, px, py, nx, ny, tx, ty, box, h: False
 
-    def impl(walls, i, xi, yi, px, py, nx, ny, tx, ty, lx, ly, ilx, ily, h):
+    def impl(walls, i, xi, yi, px, py, nx, ny, tx, ty, box, h):
         wx, wy, _, wptr, widx = walls
         for k in range(wptr[i], wptr[i + 1]):
             j = widx[k]
-            rx = kernels.min_image(wx[j] - xi, lx, ilx)
-            ry = kernels.min_image(wy[j] - yi, ly, ily)
+            rx, ry, _ = kernels.pair(wx[j], wy[j], xi, yi, box)
             r2 = rx * rx + ry * ry
             if r2 >= 4.0 * h * h:
                 continue
-            ax = kernels.min_image(wx[j] - px, lx, ilx)
-            ay = kernels.min_image(wy[j] - py, ly, ily)
+            ax, ay, _ = kernels.pair(wx[j], wy[j], px, py, box)
             if r2 >= 2.0 * h * h:  # as for fluid neighbours: disc, or the rotated square
                 inside = ax * ax + ay * ay < h * h
             else:
@@ -92,7 +89,7 @@ def marrone_scan(x, y, ptr, idx, period, walls, h, lam, normal, out):
     particles (``walls``: NeighborList.wall_terms, None without) fill the scan region like
     fluid ones."""
     n = x.shape[0]
-    lx, ly, ilx, ily = kernels.period_terms(period)
+    box = kernels.period_terms(period)
     support2 = 4.0 * h * h
     for i in prange(n):
         if lam[i] <= LAMBDA_SURFACE:
@@ -108,13 +105,11 @@ def marrone_scan(x, y, ptr, idx, period, walls, h, lam, normal, out):
         surface = True
         for k in range(ptr[i], ptr[i + 1]):
             j = idx[k]
-            rx = kernels.min_image(x[j] - x[i], lx, ilx)
-            ry = kernels.min_image(y[j] - y[i], ly, ily)
+            rx, ry, _ = kernels.pair(x[j], y[j], x[i], y[i], box)
             r2 = rx * rx + ry * ry
             if r2 >= support2:
                 continue
-            ax = kernels.min_image(x[j] - px, lx, ilx)
-            ay = kernels.min_image(y[j] - py, ly, ily)
+            ax, ay, _ = kernels.pair(x[j], y[j], px, py, box)
             if r2 >= 2.0 * h * h:  # r_ij >= sqrt(2) h: disc of radius h around T_i
                 inside = ax * ax + ay * ay < h * h
             else:  # closer neighbours: the rotated square |n.a| + |tau.a| < h
@@ -122,8 +117,7 @@ def marrone_scan(x, y, ptr, idx, period, walls, h, lam, normal, out):
             if inside:
                 surface = False
                 break
-        if surface and _wall_in_scan(walls, i, x[i], y[i], px, py, nx, ny, tx, ty, lx, ly, ilx,
-                                     ily, h):
+        if surface and _wall_in_scan(walls, i, x[i], y[i], px, py, nx, ny, tx, ty, box, h):
             surface = False
         out[i] = surface
 
@@ -137,15 +131,14 @@ def mark_support(x, y, ptr, idx, period, h, triggers, excluded, out):
     number: a few per cent of the particles for L-NIIPS (NIIPS paper, Algorithm 1) and
     for the band next to the free surface. Concurrent writes all store True."""
     support2 = 4.0 * h * h
-    px, py, ipx, ipy = kernels.period_terms(period)
+    box = kernels.period_terms(period)
     for a in prange(triggers.shape[0]):
         i = triggers[a]
         if not excluded[i]:
             out[i] = True
         for k in range(ptr[i], ptr[i + 1]):
             j = idx[k]
-            rx = kernels.min_image(x[i] - x[j], px, ipx)
-            ry = kernels.min_image(y[i] - y[j], py, ipy)
+            rx, ry, _ = kernels.pair(x[i], y[i], x[j], y[j], box)
             if not excluded[j] and rx ** 2 + ry ** 2 < support2:
                 out[j] = True
 

@@ -24,7 +24,7 @@ from shiftbench import kernels
 
 @njit(cache=True, parallel=True)
 def _limit(x, y, period, wx, wy, wvol, wptr, widx, h, near2, dr, changed):
-    px, py, ipx, ipy = kernels.period_terms(period)
+    box = kernels.period_terms(period)
     for i in prange(x.shape[0]):
         changed[i] = False
         if wptr[i] == wptr[i + 1]:
@@ -34,11 +34,10 @@ def _limit(x, y, period, wx, wy, wvol, wptr, widx, h, near2, dr, changed):
         closest2 = 1e300
         for k in range(wptr[i], wptr[i + 1]):
             w = widx[k]
-            rx = kernels.min_image(x[i] - wx[w], px, ipx)
-            ry = kernels.min_image(y[i] - wy[w], py, ipy)
+            rx, ry, r = kernels.pair(x[i], y[i], wx[w], wy[w], box)
             r2 = rx * rx + ry * ry
             closest2 = min(closest2, r2)
-            f = wvol[w] * kernels.dw_over_r(math.sqrt(r2), h)
+            f = wvol[w] * kernels.dw_over_r(r, h)
             gx += f * rx
             gy += f * ry
         g = math.sqrt(gx * gx + gy * gy)

@@ -49,14 +49,13 @@ def _return_particles(data, period, wx, wy, wvol, wvel, exposed, wptr, widx, vel
     exposed side; with ``velocities`` also remove its inward velocity relative to the wall.
     returned[i] = 1 where particle i was moved (no exposed side: left as it is, 0)."""
     x, y = data[0], data[1]
-    px, py, ipx, ipy = kernels.period_terms(period)
+    box = kernels.period_terms(period)
     for i in prange(x.shape[0]):
         returned[i] = 0
         for k in range(wptr[i], wptr[i + 1]):
             w = widx[k]
             half = 0.5 * np.sqrt(wvol[w])
-            rx = kernels.min_image(x[i] - wx[w], px, ipx)
-            ry = kernels.min_image(y[i] - wy[w], py, ipy)
+            rx, ry, _ = kernels.pair(x[i], y[i], wx[w], wy[w], box)
             if abs(rx) >= half or abs(ry) >= half:
                 continue
             e = exposed[w]

@@ -57,7 +57,7 @@ def _wall_extrapolation(data, p, period, wx, wy, fptr, fidx, gx, gy, wvel, model
     (no_slip, clip_negative, h, c0, rho0, tait), settled at WCSPH.setup."""
     no_slip, clip_negative, h, c0, rho0, tait = model
     x, y, u, v, rho = data[0], data[1], data[2], data[3], data[4]
-    px, py, ipx, ipy = kernels.period_terms(period)
+    box = kernels.period_terms(period)
     for w in prange(wx.shape[0]):
         sw = 0.0
         sp = 0.0
@@ -67,9 +67,8 @@ def _wall_extrapolation(data, p, period, wx, wy, fptr, fidx, gx, gy, wvel, model
         sv = 0.0
         for k in range(fptr[w], fptr[w + 1]):
             f = fidx[k]
-            rx = kernels.min_image(wx[w] - x[f], px, ipx)
-            ry = kernels.min_image(wy[w] - y[f], py, ipy)
-            wk = kernels.w_clipped(math.sqrt(rx * rx + ry * ry), h)
+            rx, ry, r = kernels.pair(wx[w], wy[w], x[f], y[f], box)
+            wk = kernels.w_clipped(r, h)
             sw += wk
             sp += p[f] * wk
             srx += rho[f] * rx * wk
@@ -104,16 +103,15 @@ def _wall_forces(data, mass, p, period, wx, wy, wvol, fptr, fidx, wp, wrho, wvvi
     h, c0, rho0, alpha, _, approaching_only, morris_nu, viscous = model
     visc = alpha * h * c0 * rho0
     x, y, u, v, rho = data[0], data[1], data[2], data[3], data[4]
-    px, py, ipx, ipy = kernels.period_terms(period)
+    box = kernels.period_terms(period)
     eta2 = 0.01 * h * h
     for w in prange(wx.shape[0]):
         fpx = fpy = fvx = fvy = 0.0
         for k in range(fptr[w], fptr[w + 1]):
             f = fidx[k]
-            rx = kernels.min_image(x[f] - wx[w], px, ipx)
-            ry = kernels.min_image(y[f] - wy[w], py, ipy)
+            rx, ry, r = kernels.pair(x[f], y[f], wx[w], wy[w], box)
             r2 = rx * rx + ry * ry
-            g = wvol[w] * kernels.dw_over_r(math.sqrt(r2), h)
+            g = wvol[w] * kernels.dw_over_r(r, h)
             scale = mass[f] / rho[f]
             s = (p[f] + wp[w]) * g * scale
             fpx += s * rx
@@ -151,7 +149,7 @@ def _density_gradient(data, vol, ptr, idx, period, h, grho):
     """<grad rho>_i^L = L_i sum_j (rho_j - rho_i) grad_i W_ij V_j (docs/equations.md §2),
     with the volumes of :func:`_pressure_and_volume`."""
     x, y, rho = data[0], data[1], data[4]
-    px, py, ipx, ipy = kernels.period_terms(period)
+    box = kernels.period_terms(period)
     for i in prange(x.shape[0]):
         xi, yi, rhoi = x[i], y[i], rho[i]
         gx = 0.0
@@ -161,9 +159,8 @@ def _density_gradient(data, vol, ptr, idx, period, h, grho):
         myy = 0.0
         for k in range(ptr[i], ptr[i + 1]):
             j = idx[k]
-            rx = kernels.min_image(xi - x[j], px, ipx)
-            ry = kernels.min_image(yi - y[j], py, ipy)
-            f = vol[j] * kernels.dw_over_r(math.sqrt(rx * rx + ry * ry), h)
+            rx, ry, r = kernels.pair(xi, yi, x[j], y[j], box)
+            f = vol[j] * kernels.dw_over_r(r, h)
             fx = f * rx
             fy = f * ry
             d = rho[j] - rhoi
@@ -187,15 +184,15 @@ def _transport_correction(data, vol, mass, ptr, idx, period, h, scale, du):
     dt_A = h / (4 c0), so that du does not depend on this solver's own step
     (docs/equations.md §4.7). Zero on a perfect lattice; it pushes particles towards one."""
     x, y = data[0], data[1]
-    px, py, ipx, ipy = kernels.period_terms(period)
+    box = kernels.period_terms(period)
     for i in prange(x.shape[0]):
         vi2 = vol[i] * vol[i]
         sx = 0.0
         sy = 0.0
         for k in range(ptr[i], ptr[i + 1]):
             j = idx[k]
-            rx, ry = kernels.separation(x, y, i, j, px, py, ipx, ipy)
-            g = (vi2 + vol[j] * vol[j]) * kernels.dw_over_r(math.sqrt(rx * rx + ry * ry), h)
+            rx, ry, r = kernels.pair(x[i], y[i], x[j], y[j], box)
+            g = (vi2 + vol[j] * vol[j]) * kernels.dw_over_r(r, h)
             sx += g * rx
             sy += g * ry
         du[0, i] = -scale * sx / mass[i]
@@ -207,21 +204,21 @@ def _neighbour_mean_pressure(data, p, ptr, idx, period, h, p_mean):
     """p_mean_i [Pa]: the mean pressure of particle i and its fluid neighbours within 2h
     (Basa, Quinlan & Lastiwka, IJNMF 60, 2009; docs/equations.md §4.6)."""
     x, y = data[0], data[1]
-    px, py, ipx, ipy = kernels.period_terms(period)
+    box = kernels.period_terms(period)
     reach2 = (kernels.SUPPORT * h) ** 2
     for i in prange(x.shape[0]):
         total = p[i]
         count = 1.0
         for k in range(ptr[i], ptr[i + 1]):
             j = idx[k]
-            rx, ry = kernels.separation(x, y, i, j, px, py, ipx, ipy)
+            rx, ry, _ = kernels.pair(x[i], y[i], x[j], y[j], box)
             if rx * rx + ry * ry < reach2:
                 total += p[j]
                 count += 1.0
         p_mean[i] = total / count
 
 
-def _wall_rates(walls, fields, i, xi, yi, ui, vi, rhoi, pi, px, py, ipx, ipy, h, visc, eta2,
+def _wall_rates(walls, fields, i, xi, yi, ui, vi, rhoi, pi, box, h, visc, eta2,
                 morris_nu, approaching_only, viscous):
     """The wall neighbours' share of fluid particle i's velocity divergence and pressure and
     viscous forces, (div, ax, ay) before the division by rho_i (compiled code only; zeros and
@@ -232,23 +229,22 @@ def _wall_rates(walls, fields, i, xi, yi, ui, vi, rhoi, pi, px, py, ipx, ipy, h,
 
 
 @overload(_wall_rates, inline="always")
-def _wall_rates_typed(walls, fields, i, xi, yi, ui, vi, rhoi, pi, px, py, ipx, ipy, h, visc, eta2,
+def _wall_rates_typed(walls, fields, i, xi, yi, ui, vi, rhoi, pi, box, h, visc, eta2,
                       morris_nu, approaching_only, viscous):
     if isinstance(walls, types.NoneType):
-        return (lambda walls, fields, i, xi, yi, ui, vi, rhoi, pi, px, py, ipx, ipy, h, visc,
+        return (lambda walls, fields, i, xi, yi, ui, vi, rhoi, pi, box, h, visc,
                 eta2, morris_nu, approaching_only, viscous: (0.0, 0.0, 0.0))
 
-    def impl(walls, fields, i, xi, yi, ui, vi, rhoi, pi, px, py, ipx, ipy, h, visc, eta2,
+    def impl(walls, fields, i, xi, yi, ui, vi, rhoi, pi, box, h, visc, eta2,
              morris_nu, approaching_only, viscous):
         wx, wy, wvol, wptr, widx = walls
         wp, wrho, wvel, wvvisc = fields
         div = ax = ay = 0.0
         for k in range(wptr[i], wptr[i + 1]):
             j = widx[k]
-            rx = kernels.min_image(xi - wx[j], px, ipx)
-            ry = kernels.min_image(yi - wy[j], py, ipy)
+            rx, ry, r = kernels.pair(xi, yi, wx[j], wy[j], box)
             r2 = rx * rx + ry * ry
-            f = wvol[j] * kernels.dw_over_r(math.sqrt(r2), h)
+            f = wvol[j] * kernels.dw_over_r(r, h)
             div += f * ((wvel[0, j] - ui) * rx + (wvel[1, j] - vi) * ry)
             s = -(pi + wp[j]) * f
             ax += s * rx
@@ -297,7 +293,7 @@ def _rates(data, vol, ptr, idx, period, walls, wall_fields, model, p, grho, du, 
     morris = morris_nu > 0.0
     eta2 = 0.01 * h * h
     x, y, u, v, rho = data[0], data[1], data[2], data[3], data[4]
-    px, py, ipx, ipy = kernels.period_terms(period)
+    box = kernels.period_terms(period)
     visc = alpha * h * c0 * rho0
     diff = delta * h * c0
     for i in prange(x.shape[0]):
@@ -310,12 +306,11 @@ def _rates(data, vol, ptr, idx, period, walls, wall_fields, model, p, grho, du, 
             pi -= 2.0 * p_mean[i]
         for k in range(ptr[i], ptr[i + 1]):
             j = idx[k]
-            rx = kernels.min_image(x[i] - x[j], px, ipx)
-            ry = kernels.min_image(y[i] - y[j], py, ipy)
+            rx, ry, r = kernels.pair(x[i], y[i], x[j], y[j], box)
             r2 = rx * rx + ry * ry
             # no branches here: listed pairs beyond 2h have f = 0; coincident particles
             # (r = 0) give NaN, which the runner reports as a diverged run
-            f = vol[j] * kernels.dw_over_r(math.sqrt(r2), h)  # V_j grad_i W_ij = f (rx, ry)
+            f = vol[j] * kernels.dw_over_r(r, h)  # V_j grad_i W_ij = f (rx, ry)
             inv_r2 = 1.0 / r2
             uji = u[j] - u[i]
             vji = v[j] - v[i]
@@ -345,7 +340,7 @@ def _rates(data, vol, ptr, idx, period, walls, wall_fields, model, p, grho, du, 
                 ax += s * rx
                 ay += s * ry
         wdiv, wax, way = _wall_rates(walls, wall_fields, i, x[i], y[i], u[i], v[i], rho[i], pi,
-                                     px, py, ipx, ipy, h, visc, eta2, morris_nu, approaching_only,
+                                     box, h, visc, eta2, morris_nu, approaching_only,
                                      wall_viscous)
         div += wdiv
         ax += wax
