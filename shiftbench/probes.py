@@ -45,3 +45,46 @@ def shepard_mean(points: np.ndarray, state, fluid_values: np.ndarray,
     _shepard(pts[0], pts[1], np.ascontiguousarray(pos[0]), np.ascontiguousarray(pos[1]),
              np.ascontiguousarray(vol), np.ascontiguousarray(f), float(h), out)
     return out
+
+
+class WindowMean:
+    """The mean and standard deviation of a sampled quantity (a number or an array, e.g. a
+    probe profile) over the samples whose instant lies in the window [start, end] (a case's
+    ``windowed`` metric).
+
+    ``add(t, value)`` counts each instant once and in time order: a second call at the same
+    (or an earlier) t leaves the statistics as they are, so a measure() that is called again
+    at one sample does not change what the window averaged.
+    """
+
+    def __init__(self, start: float, end: float, shape: tuple[int, ...] = (),
+                 tolerance: float = 1e-9) -> None:
+        self.start, self.end, self.tolerance = start, end, tolerance
+        self.n = 0
+        self.last: float | None = None
+        self._sum = np.zeros(shape)
+        self._sum2 = np.zeros(shape)
+
+    def add(self, t: float, value) -> None:
+        if not self.start - self.tolerance <= t <= self.end + self.tolerance:
+            return
+        if self.last is not None and t <= self.last + self.tolerance:
+            return
+        self.last = t
+        self.n += 1
+        self._sum += value
+        self._sum2 += value * value
+
+    @property
+    def mean(self):
+        """The window's mean so far; NaN before its first sample."""
+        return self._sum / self.n if self.n else np.full_like(self._sum, np.nan)
+
+    @property
+    def std(self):
+        """The standard deviation over the window's samples so far (population); NaN before
+        the first."""
+        if not self.n:
+            return np.full_like(self._sum, np.nan)
+        mean = self._sum / self.n
+        return np.sqrt(np.maximum(self._sum2 / self.n - mean * mean, 0.0))

@@ -80,3 +80,23 @@ def test_the_case_choice_of_negative_pressure_reaches_the_solver(registry):
         sim = Simulation(case, solver, shifter)
         assert solver.describe()["negative_pressure"] == expected
         assert (sim.solver._eos.pressure(np.array([0.99 * case.rho0]))[0] < 0) == (expected == "keep")
+
+
+def test_the_window_mean_counts_each_sample_once_and_only_inside_the_window():
+    from shiftbench.probes import WindowMean
+    rng = np.random.default_rng(3)
+    times = np.arange(0.0, 10.0, 0.5)
+    profiles = rng.normal(size=(times.size, 7))
+    window = WindowMean(3.0, 9.0, (7,))
+    assert window.n == 0 and np.isnan(window.mean).all() and window.mean.shape == (7,)
+    for t, p in zip(times, profiles):
+        window.add(t, p)
+        window.add(t, p + 100.0)  # measure() called again at the same sample: not counted
+    inside = (times >= 3.0) & (times <= 9.0)
+    assert window.n == inside.sum() == 13
+    np.testing.assert_allclose(window.mean, profiles[inside].mean(axis=0), rtol=1e-12)
+    np.testing.assert_allclose(window.std, profiles[inside].std(axis=0), rtol=1e-9)
+    scalar = WindowMean(3.0, 9.0)
+    for t, p in zip(times, profiles[:, 0]):
+        scalar.add(t, p)
+    assert float(scalar.mean) == pytest.approx(profiles[inside, 0].mean(), rel=1e-12)

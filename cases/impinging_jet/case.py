@@ -17,7 +17,7 @@ from shiftbench.api import (SMOOTHING_RATIO, Case, MeasureContext, Metric, Param
                             ParameterError, ParticleState, Reading, WallParticles,
                             resolution_parameters)
 from shiftbench.geometry import lattice_rectangle
-from shiftbench.probes import shepard_mean
+from shiftbench.probes import WindowMean, shepard_mean
 from shiftbench_cases.impinging_jet.free_streamline import pressure_coefficient
 
 #: plate pressure probes: this many, evenly spaced over |x| <= PROBE_REACH B on the plate face
@@ -142,10 +142,9 @@ class ImpingingJet(Case):
         self.probe_x = np.linspace(-PROBE_REACH * B, PROBE_REACH * B, N_PROBES)
         self._probes = np.stack([self.probe_x, np.zeros(N_PROBES)])
         self.probe_exact = pressure_coefficient(self.probe_x, B)
-        self._n = 0
-        self._sum = np.zeros(N_PROBES)
-        self._sum2 = np.zeros(N_PROBES)
-        self._force_sum = 0.0
+        # the window's statistics, in units of B/U (WindowMean counts each sample once)
+        self._window_profile = WindowMean(self.window_start, self.window_end, (N_PROBES,))
+        self._window_force = WindowMean(self.window_start, self.window_end)
         self._profile = np.full(N_PROBES, np.nan)
         return ParticleState(np.ascontiguousarray(data), np.full(jet.shape[1],
                              self.rho0 * dx * dx), walls)
@@ -168,11 +167,8 @@ class ImpingingJet(Case):
         prof = self._profile = self.plate_pressure(state, ctx.eos)
         force = -ctx.force("plate")[1]
         tau = t * self.U / self.B
-        if self.window_start - 1e-9 <= tau <= self.window_end + 1e-9:
-            self._n += 1
-            self._sum += prof
-            self._sum2 += prof * prof
-            self._force_sum += force
+        self._window_profile.add(tau, prof)
+        self._window_force.add(tau, force)
         exact_force = self.rho0 * self.U ** 2 * self.B
         row = {
             "stagnation_pressure": float(prof[N_PROBES // 2]), "stagnation_pressure_exact": 1.0,
@@ -181,14 +177,13 @@ class ImpingingJet(Case):
             "sheet_thickness_exact": 0.5 * self.B,
         }
         nan = float("nan")
-        if self._n:
-            mean = self._sum / self._n
-            err = np.abs(mean - self.probe_exact)
-            var = np.maximum(self._sum2 / self._n - mean * mean, 0.0)
+        window = self._window_profile
+        if window.n:
+            err = np.abs(window.mean - self.probe_exact)
             row.update({"plate_pressure_error_l1": float(err.mean()),
                         "plate_pressure_error_linf": float(err.max()),
-                        "plate_pressure_noise": float(np.sqrt(var).mean()),
-                        "plate_force_error": self._force_sum / self._n / exact_force - 1.0})
+                        "plate_pressure_noise": float(window.std.mean()),
+                        "plate_force_error": float(self._window_force.mean) / exact_force - 1.0})
         else:
             row.update(dict.fromkeys(("plate_pressure_error_l1", "plate_pressure_error_linf",
                                       "plate_pressure_noise", "plate_force_error"), nan))
@@ -203,12 +198,10 @@ class ImpingingJet(Case):
     def snapshot_fields(self, state: ParticleState, t: float) -> dict[str, np.ndarray]:
         """The probes' x [m], the window's mean and standard deviation of p / (rho0 U^2/2)
         so far (NaN before the window) and the instantaneous profile, for the figures."""
-        n = max(self._n, 1)
-        mean = self._sum / n if self._n else np.full(N_PROBES, np.nan)
-        std = np.sqrt(np.maximum(self._sum2 / n - mean * mean, 0.0))
+        window = self._window_profile
         return {"plate_x": self.probe_x.astype(np.float32),
-                "plate_pressure_mean": mean.astype(np.float32),
-                "plate_pressure_std": std.astype(np.float32),
+                "plate_pressure_mean": window.mean.astype(np.float32),
+                "plate_pressure_std": window.std.astype(np.float32),
                 "plate_pressure": self._profile.astype(np.float32)}  # measure()'s, same sample
 
     @classmethod
