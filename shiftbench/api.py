@@ -509,6 +509,9 @@ class Case(Component):
     #: physical kinematic viscosity [m^2/s] the solver must model; None: the solver's own
     #: (artificial) viscosity
     nu: float | None = None
+    #: the case's own artificial viscosity coefficient for the solver's alpha h c0 term (a
+    #: parameter or attribute; None: the solver's ``alpha``); ignored where nu is set
+    alpha: float | None = None
     #: the viscous term that models nu (docs/equations.md §4.1): "delta_sph" (alpha h c0 on
     #: all pairs: the artificial viscosity, default) or "morris" (a laminar Laplacian, for a
     #: physical viscosity); `wcsph.viscosity` overrides it

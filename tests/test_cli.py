@@ -52,6 +52,12 @@ def test_list_shows_builtins_with_origin():
     # a case with a physical viscosity sets alpha itself: the solver's alpha is not ignored
     (["run", "taylor_green", "--shifter", "no_shifting", "--param", "solver.alpha=0.1"],
      "wcsph.alpha has no effect on taylor_green: the case sets the kinematic viscosity nu"),
+    # a case with an artificial viscosity of its own: that is the one to change
+    (["run", "dam_break", "--shifter", "no_shifting", "--param", "solver.alpha=0.1"],
+     "wcsph.alpha has no effect on dam_break: the case sets its own artificial viscosity "
+     "alpha = 0.02; change it with --param case.alpha=VALUE"),
+    (["run", "dam_break", "--shifter", "no_shifting", "--param", "solver.viscosity=morris"],
+     "wcsph.viscosity=morris needs a case with a kinematic viscosity nu; dam_break has none"),
     (["frobnicate"], "invalid choice"),
     (["run", "oscillating_droplet", "--shifter", "no_shifting", "--count-instructions", "0"],
      "--count-instructions needs a number of steps >= 1, got 0"),

@@ -105,6 +105,29 @@ def test_viscosity_model_is_recorded_and_checked(tmp_path):
     assert bad.returncode == 2 and "needs a case with a kinematic viscosity" in bad.stderr
 
 
+def test_the_model_is_settled_from_the_case_and_the_solver(registry):
+    """The viscosity a run gets: the case's nu (Taylor-Green), the case's own alpha (dam
+    break, changed with case.alpha), or the solver's alpha (droplet); nu = alpha h c0 / 8
+    for the alpha term; what the compiled passes get is the same record."""
+    def model(case, solver=None, **case_params):
+        c, s, _ = build_components(registry, RunSpec(case, "no_shifting", "wcsph", case_params,
+                                                     solver or {}, {}))
+        return c, s.settle(c)
+    case, m = model("taylor_green", dx=0.05)
+    assert (m.viscous_term, m.nu, m.alpha, m.pressure_force) == ("morris", case.nu, 0.0,
+                                                                  "local_mean")
+    assert m.rate_terms()[6] == case.nu  # the Morris term's nu
+    case, m = model("taylor_green", {"viscosity": "delta_sph"}, dx=0.05)
+    assert m.alpha == pytest.approx(8.0 * case.nu / (case.h * case.c0), rel=1e-15)
+    assert m.rate_terms()[6] == 0.0
+    case, m = model("dam_break", H_over_dx=20.0, alpha=0.05)
+    assert m.alpha == 0.05 and m.nu == pytest.approx(0.05 * case.h * case.c0 / 8.0, rel=1e-15)
+    assert m.wall_slip == "free_slip" and m.rate_terms()[3] == 0.05
+    case, m = model("oscillating_droplet", {"alpha": 0.03, "viscosity": "monaghan"}, dx=0.1)
+    assert (m.alpha, m.viscous_term, m.rate_terms()[5]) == (0.03, "monaghan", True)
+    assert m.record(walls=False)["alpha_effective"] == 0.03
+
+
 @pytest.mark.slow
 def test_taylor_green_against_the_exact_solution(registry):
     """Re = 100, t = 1 s. delta_plus at L/dx = 100: decay rate within 5 % of the exact

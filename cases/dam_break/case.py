@@ -52,8 +52,8 @@ class DamBreak(Case):
         "rho0": Parameter(1000.0, "kg/m^3", "reference density", low=0.0, low_open=True),
         "c0_over_sqrt_gH": Parameter(20.0, "-", "speed of sound over sqrt(g H) (Marrone 2011: "
                                      "40, with 20 giving similar results)", low=1.0),
-        "alpha": Parameter(0.02, "-", "artificial viscosity alpha of Marrone 2011, set as "
-                           "nu = alpha h c0 / 8", low=0.0),
+        "alpha": Parameter(0.02, "-", "artificial viscosity alpha of the solver's alpha h c0 "
+                           "term (Marrone 2011)", low=0.0),
         "tank_length_over_H": Parameter(5.366, "-", "tank length over H", low=2.5),
         "tank_height_over_H": Parameter(6.0, "-", "height of the tank over H; closed at the "
                                         "top (open and 3 H high, single particles of the "
@@ -118,11 +118,6 @@ class DamBreak(Case):
     def U(self) -> float:
         """Reference speed sqrt(2 g H) [m/s] (the front's speed scale)."""
         return math.sqrt(2.0 * self.g * self.H)
-
-    @property
-    def nu(self) -> float:
-        """alpha as a kinematic viscosity, alpha h c0 / 8 [m^2/s]."""
-        return self.alpha * self.h * self.c0 / 8.0
 
     @property
     def L(self) -> float:

@@ -31,7 +31,7 @@ class HydrostaticTank(Case):
         "g": Parameter(9.81, "m/s^2", "gravity", low=0.0, low_open=True),
         "rho0": Parameter(1000.0, "kg/m^3", "reference density", low=0.0, low_open=True),
         "c0_over_sqrt_gH": Parameter(10.0, "-", "speed of sound over sqrt(g H)", low=1.0),
-        "alpha": Parameter(0.02, "-", "artificial viscosity alpha (set as nu = alpha h c0 / 8)",
+        "alpha": Parameter(0.02, "-", "artificial viscosity alpha of the alpha h c0 term",
                            low=0.0),
         "h_over_dx": SMOOTHING_RATIO,
     }
@@ -67,11 +67,6 @@ class HydrostaticTank(Case):
     def U(self) -> float:
         """Reference speed sqrt(g H) [m/s]."""
         return math.sqrt(self.g * self.H)
-
-    @property
-    def nu(self) -> float:
-        """The artificial viscosity alpha as a kinematic viscosity alpha h c0 / 8 [m^2/s]."""
-        return self.alpha * self.h * self.c0 / 8.0
 
     @property
     def W(self) -> float:

@@ -49,7 +49,7 @@ class ImpingingJet(Case):
                                 "length minus 2 B: the tail must still be on its way)", low=0.0),
         "c0_over_U": Parameter(10.0, "-", "speed of sound over U (density varies by "
                                "U^2 / 2 c0^2 = 0.5 % at the stagnation point)", low=5.0),
-        "alpha": Parameter(0.02, "-", "artificial viscosity alpha, set as nu = alpha h c0 / 8",
+        "alpha": Parameter(0.02, "-", "artificial viscosity alpha of the alpha h c0 term",
                            low=0.0),
         "h_over_dx": SMOOTHING_RATIO,
     }
@@ -98,11 +98,6 @@ class ImpingingJet(Case):
     @property
     def c0(self) -> float:
         return self.c0_over_U * self.U
-
-    @property
-    def nu(self) -> float:
-        """alpha as a kinematic viscosity, alpha h c0 / 8 [m^2/s]."""
-        return self.alpha * self.h * self.c0 / 8.0
 
     @property
     def q(self) -> float:

@@ -7,6 +7,7 @@ RK4 with dt = CFL h / c0. Hot loops are numba; a step allocates nothing
 proportional to N (tests/test_solver.py checks it).
 """
 import math
+from dataclasses import dataclass
 from time import perf_counter
 
 import numpy as np
@@ -54,7 +55,7 @@ def _wall_extrapolation(data, p, period, wx, wy, fptr, fidx, gx, gy, wvel, model
 
     (gx, gy: g - a_w per wall particle), rho_w by the inverse EOS. A wall particle with no
     fluid near has p_w = 0 and the wall's velocity (docs/equations.md §9). ``model``:
-    (no_slip, clip_negative, h, c0, rho0, tait), settled at WCSPH.setup."""
+    (no_slip, clip_negative, h, c0, rho0, tait): :meth:`Model.wall_terms`."""
     no_slip, clip_negative, h, c0, rho0, tait = model
     x, y, u, v, rho = data[0], data[1], data[2], data[3], data[4]
     box = kernels.period_terms(period)
@@ -99,7 +100,7 @@ def _wall_forces(data, mass, p, period, wx, wy, wvol, fptr, fidx, wp, wrho, wvvi
     """Force [N/m] of the fluid on each wall particle, pressure part into fp (2, Nw) and
     viscous part into fv: minus the wall terms of the fluid's momentum equation times m_f
     (docs/equations.md §9), summed over the fluid within 2h of each wall particle; p: the
-    fluid pressure (N,) as the solver uses it; ``model``: :meth:`WCSPH.rate_model`."""
+    fluid pressure (N,) as the solver uses it; ``model``: :meth:`Model.rate_terms`."""
     h, c0, rho0, alpha, _, approaching_only, morris_nu, viscous = model
     visc = alpha * h * c0 * rho0
     x, y, u, v, rho = data[0], data[1], data[2], data[3], data[4]
@@ -271,7 +272,7 @@ def _rates(data, vol, ptr, idx, period, walls, wall_fields, model, p, grho, du, 
     """Time derivatives of (x, y, u, v, rho) without the body force, into out (5, N).
 
     ``model``: the terms fixed at setup, (h [m], c0 [m/s], rho0 [kg/m^3], alpha, delta,
-    approaching_only, morris_nu [m^2/s], wall_viscous); see :meth:`WCSPH.rate_model`.
+    approaching_only, morris_nu [m^2/s], wall_viscous); see :meth:`Model.rate_terms`.
 
     ``du`` (2, N) [m/s], or None: the transport-velocity correction of
     :func:`_transport_correction`. Particles then move with u + du, the continuity equation
@@ -409,6 +410,53 @@ class EquationOfState:
         return self.c0 ** 2 * (np.log(r) + 1.0 / r - 1.0)
 
 
+@dataclass(frozen=True)
+class Model:
+    """The physics a run settled on: the solver's parameters and the case's choices resolved
+    once, at check and at setup (docs/equations.md §4). The compiled passes get their fixed
+    terms from it as tuples; the summary records it (:meth:`record`)."""
+
+    h: float                 #: smoothing length [m]
+    c0: float                #: speed of sound [m/s]
+    rho0: float              #: reference density [kg/m^3]
+    eos: EquationOfState
+    viscous_term: str        #: delta_sph, monaghan or morris (§4.1)
+    nu: float                #: the kinematic viscosity modelled [m^2/s]
+    alpha: float             #: alpha of the alpha h c0 term (0 with morris)
+    delta: float             #: density-diffusion coefficient
+    pressure_force: str      #: sum or local_mean (§4.6)
+    wall_slip: str           #: no_slip or free_slip (walled cases, §9)
+    wall_pressure: str       #: adami or non_negative
+    transport: str           #: none or adami (§4.7)
+    background_pressure: float  #: p_b of transport = adami [Pa]
+
+    def rate_terms(self) -> tuple:
+        """(h, c0, rho0, alpha, delta, approaching_only, morris_nu, wall_viscous), as
+        :func:`_rates` and :func:`_wall_forces` read them."""
+        morris_nu = self.nu if self.viscous_term == "morris" else 0.0
+        return (float(self.h), float(self.c0), float(self.rho0), float(self.alpha),
+                float(self.delta), self.viscous_term == "monaghan", float(morris_nu),
+                self.wall_slip == "no_slip")
+
+    def wall_terms(self) -> tuple:
+        """(no_slip, non_negative, h, c0, rho0, tait), as :func:`_wall_extrapolation` reads them."""
+        return (self.wall_slip == "no_slip", self.wall_pressure == "non_negative",
+                float(self.h), float(self.c0), float(self.rho0), self.eos.kind == "tait")
+
+    def record(self, walls: bool) -> dict:
+        """The summary's columns of what ran (the wall ones for a walled case only)."""
+        out = {"viscosity_model": self.viscous_term, "nu": self.nu,
+               "alpha_effective": self.alpha,
+               "negative_pressure": "clip" if self.eos.clip else "keep",
+               "pressure_force": self.pressure_force, "transport": self.transport}
+        if self.transport != "none":
+            out["background_pressure_Pa"] = self.background_pressure
+        if walls:
+            out["wall_slip"] = self.wall_slip
+            out["wall_pressure"] = self.wall_pressure
+        return out
+
+
 class WCSPH(Solver):
     """delta-SPH: continuity + density diffusion, momentum + artificial viscosity, RK4 (docs/equations.md §4)."""
 
@@ -417,7 +465,8 @@ class WCSPH(Solver):
     parameters = {
         "cfl": Parameter(1.0, "-", "Courant number, dt = cfl h / c0 (RK4 stable to about 2.5)",
                          low=0.0, low_open=True, high=2.5),
-        "alpha": Parameter(0.015, "-", "artificial viscosity coefficient (Table I)", low=0.0),
+        "alpha": Parameter(0.015, "-", "artificial viscosity coefficient of the alpha h c0 term, "
+                           "where the case sets no viscosity of its own", low=0.0),
         "delta": Parameter(0.1, "-", "density-diffusion coefficient (Antuono 2012)", low=0.0),
         "eos": Parameter("linear", "-", "equation of state", choices=("linear", "tait")),
         "viscosity": Parameter("case", "-",
@@ -470,29 +519,18 @@ class WCSPH(Solver):
                                          low=0.0, low_open=True),
     }
 
-    def equation_of_state(self, case) -> EquationOfState:
-        return EquationOfState(self.eos, case.c0, case.rho0, self._clips(case))
-
-    def _clips(self, case) -> bool:
-        choice = case.negative_pressure if self.negative_pressure == "case" else self.negative_pressure
-        if choice not in ("keep", "clip"):
-            raise ParameterError(f"{case.name}.negative_pressure must be keep or clip; "
-                                 f"got {choice!r}")
-        return choice == "clip"
-
     def check(self, case) -> None:
-        self._clips(case)
         if case.nu and "alpha" in self.given:
             raise ParameterError(
                 f"wcsph.alpha has no effect on {case.name}: the case sets the kinematic viscosity "
                 f"nu = {case.nu:g} m^2/s, which gives alpha = 8 nu / (h c0) = "
                 f"{8.0 * case.nu / (case.h * case.c0):.4g}; change the case's own viscosity "
                 "parameter instead (shiftbench list cases -v)")
-        self.pressure_force_of(case)
-        term = self.viscous_term(case)
-        if term == "morris" and not case.nu:
-            raise ParameterError(f"wcsph.viscosity=morris needs a case with a kinematic viscosity "
-                                 f"nu; {case.name} has none (use delta_sph or monaghan)")
+        if case.alpha is not None and "alpha" in self.given:
+            raise ParameterError(
+                f"wcsph.alpha has no effect on {case.name}: the case sets its own artificial "
+                f"viscosity alpha = {case.alpha:g}; change it with --param case.alpha=VALUE")
+        self.settle(case)
         box = case.periodic_box()
         if self.transport != "none" and not (box and box[2] > 0 and box[3] > 0):
             raise ParameterError(f"wcsph.transport={self.transport} needs a case periodic in x and "
@@ -506,57 +544,46 @@ class WCSPH(Solver):
     def _neighbor_list(self, case) -> NeighborList:
         return NeighborList(kernels.SUPPORT * case.h, self.skin * case.dx, case.periodic_box())
 
-    def pressure_force_of(self, case) -> str:
-        """The pressure force that runs: the parameter, or with ``case`` the case's
-        ``pressure_force`` (sum unless the case declares another)."""
-        form = case.pressure_force if self.pressure_force == "case" else self.pressure_force
-        if form not in ("sum", "local_mean"):
-            raise ParameterError(f"{case.name}.pressure_force must be sum or local_mean; "
-                                 f"got {form!r}")
-        return form
+    def settle(self, case) -> Model:
+        """The physics this solver runs ``case`` with (the parameters set to "case" take the
+        case's declarations); a one-line ParameterError for a choice that cannot run.
 
-    def viscous_term(self, case) -> str:
-        """The viscous term that runs: the parameter, or with ``case`` the case's
-        ``viscous_term`` (delta_sph unless the case declares another)."""
-        term = case.viscous_term if self.viscosity == "case" else self.viscosity
-        if term not in ("delta_sph", "monaghan", "morris"):
-            raise ParameterError(f"{case.name}.viscous_term must be delta_sph, monaghan or "
-                                 f"morris; got {term!r}")
-        return term
-
-    def viscosity_model(self, case) -> dict:
-        """What ran: the model, the kinematic viscosity nu [m^2/s] and the alpha it implies.
-
-        A case with a physical viscosity nu sets it: alpha = 8 nu / (h c0) for the alpha
-        forms (their 2D equivalent, Monaghan 2005), or the Morris term with nu itself.
-        Without one, alpha is the solver's parameter and nu = alpha h c0 / 8 its equivalent."""
-        term = self.viscous_term(case)
+        Viscosity: a case with a physical viscosity nu sets it, alpha = 8 nu / (h c0) for the
+        alpha forms (their 2D equivalent, Monaghan 2005) or the Morris term with nu itself; a
+        case that declares its own artificial ``alpha`` sets that; otherwise alpha is this
+        solver's parameter. nu = alpha h c0 / 8 is then its equivalent (for the time step)."""
+        def choice(parameter, declared, allowed):
+            value = declared if getattr(self, parameter) == "case" else getattr(self, parameter)
+            if value not in allowed:
+                raise ParameterError(f"{case.name}: {parameter} must be {' or '.join(allowed)}; "
+                                     f"got {value!r}")
+            return value
+        term = choice("viscosity", case.viscous_term, ("delta_sph", "monaghan", "morris"))
+        clip = choice("negative_pressure", case.negative_pressure, ("keep", "clip")) == "clip"
         if case.nu:
-            alpha = 8.0 * case.nu / (case.h * case.c0)
-            return {"viscosity_model": term, "nu": case.nu,
-                    "alpha_effective": 0.0 if term == "morris" else alpha}
-        return {"viscosity_model": term, "nu": self.alpha * case.h * case.c0 / 8.0,
-                "alpha_effective": self.alpha}
+            nu, alpha = case.nu, 0.0 if term == "morris" else 8.0 * case.nu / (case.h * case.c0)
+        elif term == "morris":
+            raise ParameterError(f"wcsph.viscosity=morris needs a case with a kinematic viscosity "
+                                 f"nu; {case.name} has none (use delta_sph or monaghan)")
+        else:
+            alpha = self.alpha if case.alpha is None else case.alpha
+            nu = alpha * case.h * case.c0 / 8.0
+        return Model(h=case.h, c0=case.c0, rho0=case.rho0,
+                     eos=EquationOfState(self.eos, case.c0, case.rho0, clip),
+                     viscous_term=term, nu=nu, alpha=alpha, delta=self.delta,
+                     pressure_force=choice("pressure_force", case.pressure_force,
+                                           ("sum", "local_mean")),
+                     wall_slip=choice("wall_slip", case.wall_slip, ("no_slip", "free_slip")),
+                     wall_pressure=self.wall_pressure, transport=self.transport,
+                     background_pressure=self.background_pressure * case.rho0 * case.c0 ** 2)
 
-    def rate_model(self) -> tuple:
-        """The rate pass's fixed terms, settled once at setup: (h, c0, rho0, alpha, delta,
-        approaching_only, morris_nu, wall_viscous) as :func:`_rates` reads them."""
-        return (float(self.h), float(self.c0), float(self.rho0), float(self._alpha),
-                float(self.delta), bool(self._monaghan), float(self._morris_nu),
-                self._slip == "no_slip")
+    def equation_of_state(self, case) -> EquationOfState:
+        return self.settle(case).eos
 
     def describe(self) -> dict:
-        out = dict(getattr(self, "_model", {}))
-        if hasattr(self, "_eos"):
-            out["negative_pressure"] = "clip" if self._eos.clip else "keep"
-        if hasattr(self, "_pressure_force"):
-            out["pressure_force"] = self._pressure_force
-        out["transport"] = self.transport
-        if self.transport != "none":
-            out["background_pressure_Pa"] = self._p_background
-        if getattr(self, "walls", None) is not None:
-            out["wall_slip"] = self._slip
-            out["wall_pressure"] = self.wall_pressure
+        model, walls = getattr(self, "model", None), getattr(self, "walls", None)
+        out = {"transport": self.transport} if model is None else model.record(walls is not None)
+        if walls is not None:
             out["wall_shift"] = self.wall_shift
             out["wall_return"] = self.wall_return
         return out
@@ -565,11 +592,9 @@ class WCSPH(Solver):
         self.h, self.c0, self.rho0, self.dx = case.h, case.c0, case.rho0, case.dx
         self.case = case
         n = state.n
-        self._model = self.viscosity_model(case)
-        self._eos = self.equation_of_state(case)
-        self._alpha = self._model["alpha_effective"]
-        self._monaghan = self._model["viscosity_model"] == "monaghan"
-        self._morris_nu = case.nu if self._model["viscosity_model"] == "morris" else 0.0
+        #: the physics of this run, settled once (Model)
+        self.model = model = self.settle(case)
+        self._eos = model.eos
         self.nlist = self._neighbor_list(case)
         self._y0 = np.empty_like(state.data)
         self._ys = np.empty_like(state.data)
@@ -581,24 +606,17 @@ class WCSPH(Solver):
         self._step_s = 0.0
         self.timings = {"neighbor_search": 0.0, "density_gradient_pass": 0.0, "rate_pass": 0.0}
         self._grho = np.empty((2, n))
-        self._p_background = self.background_pressure * case.rho0 * case.c0 ** 2
-        self._du = np.zeros((2, n)) if self.transport == "adami" else None
-        self._pressure_force = self.pressure_force_of(case)
-        self._p_mean = np.empty(n) if self._pressure_force == "local_mean" else None
+        self._du = np.zeros((2, n)) if model.transport == "adami" else None
+        self._p_mean = np.empty(n) if model.pressure_force == "local_mean" else None
         self._auxiliary = self._du is not None or self._p_mean is not None
         if self._auxiliary:  # the transport correction and the mean pressure, when used
             self.timings["auxiliary_pass"] = 0.0
         self._reuse_gradient = False  # True in stages 2-4 with density_gradient = first_stage
         self.t = 0.0
         self.walls = state.walls
-        self._slip = case.wall_slip if self.wall_slip == "case" else self.wall_slip
-        if self._slip not in ("no_slip", "free_slip"):
-            raise ParameterError(f"{case.name}.wall_slip must be no_slip or free_slip; "
-                                 f"got {self._slip!r}")
-        self._rate_model = self.rate_model()
-        self._tait = self.eos == "tait"
-        self._wall_model = (self._slip == "no_slip", self.wall_pressure == "non_negative",
-                            float(self.h), float(self.c0), float(self.rho0), self._tait)
+        self._rate_terms = model.rate_terms()
+        self._wall_terms = model.wall_terms()
+        self._tait = model.eos.kind == "tait"
         from shiftbench.api import Case
         self._moving = type(case).wall_motion is not Case.wall_motion
         self._returned = 0  # particles put back out of a wall since the last diagnostics()
@@ -617,10 +635,10 @@ class WCSPH(Solver):
     def time_step(self) -> float:
         """dt = min(cfl h / c0, viscous_cfl h^2 / nu) [s], nu the modelled viscosity (the
         second binds only for strongly viscous runs, e.g. Taylor-Green at L/dx = 200)."""
-        return self._time_step(self.h, self.c0, self._model["nu"])
+        return self._time_step(self.h, self.c0, self.model.nu)
 
     def planned_time_step(self, case) -> float:
-        return self._time_step(case.h, case.c0, self.viscosity_model(case)["nu"])
+        return self._time_step(case.h, case.c0, self.settle(case).nu)
 
     def _time_step(self, h: float, c0: float, nu: float) -> float:
         dt = self.cfl * h / c0
@@ -677,10 +695,10 @@ class WCSPH(Solver):
         p[:] = self._eos.pressure(state.data[4])  # no pair pass
         _wall_extrapolation(state.data, p, nl.period, w.pos[0], w.pos[1], nl.fluid_ptr,
                             nl.fluid_idx, self._g_wall[0], self._g_wall[1], w.vel,
-                            self._wall_model, w.p, w.rho, w.vvisc)
+                            self._wall_terms, w.p, w.rho, w.vvisc)
         fp, fv = np.empty((2, w.n)), np.empty((2, w.n))
         _wall_forces(state.data, state.mass, p, nl.period, w.pos[0], w.pos[1], w.vol,
-                     nl.fluid_ptr, nl.fluid_idx, w.p, w.rho, w.vvisc, self._rate_model, fp, fv)
+                     nl.fluid_ptr, nl.fluid_idx, w.p, w.rho, w.vvisc, self._rate_terms, fp, fv)
         nb = len(w.bodies)
         sums = [np.bincount(w.body, weights=a, minlength=nb) for a in (*fp, *fv)]
         return {name: (float(sums[0][b] + sums[2][b]), float(sums[1][b] + sums[3][b]),
@@ -720,7 +738,7 @@ class WCSPH(Solver):
         t2 = perf_counter()
         if self._du is not None:
             _transport_correction(data, self._vol, mass, nl.ptr, nl.idx, nl.period, self.h,
-                                  self._p_background * self.h / (8.0 * self.c0), self._du)
+                                  self.model.background_pressure * self.h / (8.0 * self.c0), self._du)
         if self._p_mean is not None:
             _neighbour_mean_pressure(data, self._p, nl.ptr, nl.idx, nl.period, self.h,
                                      self._p_mean)
@@ -728,12 +746,12 @@ class WCSPH(Solver):
         if w is not None:
             _wall_extrapolation(data, self._p, nl.period, w.pos[0], w.pos[1], nl.fluid_ptr,
                                 nl.fluid_idx, self._g_wall[0], self._g_wall[1], w.vel,
-                                self._wall_model, w.p, w.rho, w.vvisc)
+                                self._wall_terms, w.p, w.rho, w.vvisc)
             wall = (w.p, w.rho, w.vel, w.vvisc)
         else:
             wall = None
         t3 = perf_counter()
-        _rates(data, self._vol, nl.ptr, nl.idx, nl.period, nl.wall_terms, wall, self._rate_model,
+        _rates(data, self._vol, nl.ptr, nl.idx, nl.period, nl.wall_terms, wall, self._rate_terms,
                self._p, self._grho, self._du, self._p_mean, out)
         self.case.add_body_force(data[0:2], out[2:4])
         t4 = perf_counter()
