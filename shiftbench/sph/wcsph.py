@@ -552,14 +552,17 @@ class WCSPH(Solver):
         alpha forms (their 2D equivalent, Monaghan 2005) or the Morris term with nu itself; a
         case that declares its own artificial ``alpha`` sets that; otherwise alpha is this
         solver's parameter. nu = alpha h c0 / 8 is then its equivalent (for the time step)."""
-        def choice(parameter, declared, allowed):
-            value = declared if getattr(self, parameter) == "case" else getattr(self, parameter)
+        def choice(parameter, declaration, allowed):
+            # the parameter's own choices are checked by Parameter; "case" takes the case's
+            if getattr(self, parameter) != "case":
+                return getattr(self, parameter)
+            value = getattr(case, declaration)
             if value not in allowed:
-                raise ParameterError(f"{case.name}: {parameter} must be {' or '.join(allowed)}; "
-                                     f"got {value!r}")
+                raise ParameterError(f"{case.name}.{declaration} must be "
+                                     f"{' or '.join(allowed)}; got {value!r}")
             return value
-        term = choice("viscosity", case.viscous_term, ("delta_sph", "monaghan", "morris"))
-        clip = choice("negative_pressure", case.negative_pressure, ("keep", "clip")) == "clip"
+        term = choice("viscosity", "viscous_term", ("delta_sph", "monaghan", "morris"))
+        clip = choice("negative_pressure", "negative_pressure", ("keep", "clip")) == "clip"
         if case.nu:
             nu, alpha = case.nu, 0.0 if term == "morris" else 8.0 * case.nu / (case.h * case.c0)
         elif term == "morris":
@@ -571,9 +574,9 @@ class WCSPH(Solver):
         return Model(h=case.h, c0=case.c0, rho0=case.rho0,
                      eos=EquationOfState(self.eos, case.c0, case.rho0, clip),
                      viscous_term=term, nu=nu, alpha=alpha, delta=self.delta,
-                     pressure_force=choice("pressure_force", case.pressure_force,
+                     pressure_force=choice("pressure_force", "pressure_force",
                                            ("sum", "local_mean")),
-                     wall_slip=choice("wall_slip", case.wall_slip, ("no_slip", "free_slip")),
+                     wall_slip=choice("wall_slip", "wall_slip", ("no_slip", "free_slip")),
                      wall_pressure=self.wall_pressure, transport=self.transport,
                      background_pressure=self.background_pressure * case.rho0 * case.c0 ** 2)
 
