@@ -126,8 +126,12 @@ def markdown(card: pd.DataFrame, references: dict[str, list] | None = None) -> s
         best = [f"{r.case} ({r.headline})" for r in mine.itertuples() if r.rank == 1]
         worst = [f"{r.case} ({r.headline})" for r in mine.itertuples()
                  if r.rank == r.ranked and r.ranked > 1]
+        # a run that did not complete is no rank, but it is part of the verdict
+        ended = sorted({f"{r.case} ({r.status})" for r in top[top["label"] == label].itertuples()
+                        if not math.isfinite(r.value) and r.status != "completed"})
         summary.append(f"* `{label}`: best in {', '.join(best) or 'none'}; "
-                       f"last in {', '.join(worst) or 'none'}")
+                       f"last in {', '.join(worst) or 'none'}"
+                       + (f"; did not complete in {', '.join(ended)}" if ended else ""))
     sources = sorted({ref.source for ref in used})
     every = card.copy()
     every["value"] = [_value(r) for r in every.to_dict("records")]

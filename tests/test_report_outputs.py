@@ -36,6 +36,9 @@ def test_scorecard_ranks_by_magnitude_with_ties():
     assert rows["c"]["rank"] == rows["d"]["rank"] == 2  # within c's spread over repetitions
     assert rows["a"]["rank"] == 4 and np.isnan(rows["e"]["rank"]) and rows["a"]["ranked"] == 4
     assert rows["c"]["relative_cpu"] == pytest.approx(1.6)
+    text = scorecard.markdown(pd.DataFrame(list(rows.values())))
+    assert "* `b`: best in case (err); last in none\n" in text
+    assert "* `e`: best in none; last in none; did not complete in case (diverged)" in text
 
 
 class _Page(HTMLParser):
