@@ -4,7 +4,8 @@ particles, as a pressure gauge on a wall reads them (docs/equations.md §9).
     f(x_k) = sum_j f_j V_j W(|x_k - x_j|) / sum_j V_j W(|x_k - x_j|)
 
 Brute force over all particles (no neighbour list): cases call it once per sample for at
-most a few hundred probes, which costs a few milliseconds at 10^5 particles.
+most a few hundred probes, which costs a few milliseconds at 10^5 particles. ``WindowMean``
+averages such a reading (or any number) over a time window, for a case's windowed metrics.
 """
 from __future__ import annotations
 
