@@ -34,6 +34,27 @@ def pressure(rho, rho0, c0, tait, p_min):
     return max(p, p_min)
 
 
+@njit(cache=True, inline="always")
+def artificial_viscosity(uji, vji, rx, ry, inv_r2, visc, approaching_only):
+    """q = visc pi_ij [Pa], the alpha h c0 term of one pair (Antuono et al. 2010; docs/equations.md
+    §4.1): its force on i, before the division by rho_i, is q f (rx, ry).
+
+    uji, vji: u_j - u_i [m/s]; (rx, ry) = r_i - r_j [m]; inv_r2 = 1 / |r_ij|^2 [1/m^2];
+    visc = alpha h c0 rho0 [kg/(m s)]; pi_ij = -(u_ji . r_ij) / r^2; Monaghan's form
+    (``approaching_only``) keeps approaching pairs only."""
+    pij = -(uji * rx + vji * ry) * inv_r2
+    if approaching_only and pij > 0.0:
+        pij = 0.0
+    return visc * pij
+
+
+@njit(cache=True, inline="always")
+def morris_viscosity(rho_sum, f, r2, nu, eta2):
+    """m [kg/(m^3 s)], the laminar viscosity of Morris, Fox & Zhu (JCP 136, 1997;
+    docs/equations.md §4.1) of one pair: its force on i, before the division by rho_i, is
+    -m (u_j - u_i). rho_sum = rho_i + rho_j [kg/m^3]; f = V_j W'(r) / r [1/m^2]; r2 = |r_ij|^2
+    and eta2 = 0.01 h^2 [m^2]; nu [m^2/s]."""
+    return nu * rho_sum * f * r2 / (r2 + eta2)
 
 
 @njit(cache=True, inline="always")
@@ -113,6 +134,7 @@ def _wall_forces(data, mass, p, period, wx, wy, wvol, fptr, fidx, wp, wrho, wvvi
             f = fidx[k]
             rx, ry, r = kernels.pair(x[f], y[f], wx[w], wy[w], box)
             r2 = rx * rx + ry * ry
+            inv_r2 = 1.0 / r2
             g = wvol[w] * kernels.dw_over_r(r, h)
             scale = mass[f] / rho[f]
             s = (p[f] + wp[w]) * g * scale
@@ -122,15 +144,13 @@ def _wall_forces(data, mass, p, period, wx, wy, wvol, fptr, fidx, wp, wrho, wvvi
                 uji = wvvisc[0, w] - u[f]
                 vji = wvvisc[1, w] - v[f]
                 if morris_nu > 0.0:
-                    m = morris_nu * (rho[f] + wrho[w]) * g * r2 / (r2 + eta2) * scale
+                    m = morris_viscosity(rho[f] + wrho[w], g, r2, morris_nu, eta2) * scale
                     fvx += m * uji
                     fvy += m * vji
                 else:
-                    pij = -(uji * rx + vji * ry) / r2
-                    if approaching_only and pij > 0.0:
-                        pij = 0.0
-                    fvx -= visc * pij * g * rx * scale
-                    fvy -= visc * pij * g * ry * scale
+                    q = artificial_viscosity(uji, vji, rx, ry, inv_r2, visc, approaching_only)
+                    fvx -= q * g * rx * scale
+                    fvy -= q * g * ry * scale
         fp[0, w] = fpx
         fp[1, w] = fpy
         fv[0, w] = fvx
@@ -255,15 +275,13 @@ def _wall_rates_typed(walls, fields, i, xi, yi, ui, vi, rhoi, pi, box, h, visc, 
                 uji = wvvisc[0, j] - ui
                 vji = wvvisc[1, j] - vi
                 if morris_nu > 0.0:
-                    m = morris_nu * (rhoi + wrho[j]) * f * r2 / (r2 + eta2)
+                    m = morris_viscosity(rhoi + wrho[j], f, r2, morris_nu, eta2)
                     ax -= m * uji
                     ay -= m * vji
                 else:
-                    pij = -(uji * rx + vji * ry) / r2
-                    if approaching_only and pij > 0.0:
-                        pij = 0.0
-                    ax += visc * pij * f * rx
-                    ay += visc * pij * f * ry
+                    q = artificial_viscosity(uji, vji, rx, ry, 1.0 / r2, visc, approaching_only)
+                    ax += q * f * rx
+                    ay += q * f * ry
         return div, ax, ay
     return impl
 
@@ -327,17 +345,14 @@ def _rates(data, vol, ptr, idx, period, walls, wall_fields, model, p, grho, du, 
             psix = -drho_ji * rx - (grho[0, i] + grho[0, j])
             psiy = -drho_ji * ry - (grho[1, i] + grho[1, j])
             dif += f * (psix * rx + psiy * ry)
-            # pi_ij = (u_j - u_i).(x_j - x_i) / r^2; Monaghan keeps approaching pairs only
-            pij = -(uji * rx + vji * ry) * inv_r2
-            if approaching_only and pij > 0.0:
-                pij = 0.0
-            if morris:  # nu (rho_i + rho_j) f r^2 / (r^2 + eta^2) (u_i - u_j), before / rho_i
+            if morris:
                 s = -(pi + p[j]) * f
-                m = morris_nu * (rho[i] + rho[j]) * f * r2 / (r2 + eta2)
+                m = morris_viscosity(rho[i] + rho[j], f, r2, morris_nu, eta2)
                 ax += s * rx - m * uji
                 ay += s * ry - m * vji
             else:
-                s = (visc * pij - (pi + p[j])) * f
+                q = artificial_viscosity(uji, vji, rx, ry, inv_r2, visc, approaching_only)
+                s = (q - (pi + p[j])) * f
                 ax += s * rx
                 ay += s * ry
         wdiv, wax, way = _wall_rates(walls, wall_fields, i, x[i], y[i], u[i], v[i], rho[i], pi,
