@@ -98,6 +98,8 @@ def _parser() -> argparse.ArgumentParser:
     su.add_argument("--output", help="output folder (default shiftbench-results/SUITE-PROFILE)")
     su.add_argument("--force", action="store_true", help="rerun runs that are already complete")
     su.add_argument("--no-report", action="store_true", help="do not write DIR/report")
+    su.add_argument("--pdf", action="store_true",
+                    help="the report's figures also as PDF files (vector, for papers)")
     su.add_argument("--vtk", action="store_true",
                     help="also write the particle snapshots as VTK files (DIR/vtk, ParaView)")
     su.add_argument("--count-instructions", type=int, metavar="STEPS",
@@ -152,6 +154,8 @@ def _parser() -> argparse.ArgumentParser:
     rep.add_argument("--html", choices=("embed", "link"), default="embed",
                      help="index.html with the figures inside it (embed, default: one file) or "
                           "linking the PNG files beside it (link: a small page)")
+    rep.add_argument("--pdf", action="store_true",
+                     help="also write every figure as a PDF file (vector, for papers)")
     return p
 
 
@@ -595,7 +599,8 @@ def _cmd_suite(args, registry) -> int:
     if not args.no_report:
         from shiftbench import report
         where = report.build(out, out / "report", registry,
-                             " ".join(["shiftbench", *sys.argv[1:]]), baseline, note=_warn)
+                             " ".join(["shiftbench", *sys.argv[1:]]), baseline, note=_warn,
+                             pdf=args.pdf)
         if not args.quiet:
             print(f"report written to {where}/")
     if args.vtk:
@@ -677,7 +682,7 @@ def _cmd_report(args, registry) -> int:
     where = report.build(folders if len(folders) > 1 else folders[0], out, registry,
                          " ".join(["shiftbench", *sys.argv[1:]]),
                          args.baseline, note=_warn, particle_fields=args.particle_field,
-                         embed_figures=args.html == "embed")
+                         embed_figures=args.html == "embed", pdf=args.pdf)
     print(f"report written to {where}/")
     return 0
 

@@ -31,6 +31,12 @@ def _markdown(text: str) -> str:
     return clean_html(markdown.markdown(text, extensions=["tables", "fenced_code"]))
 
 
+def _figure_links(folder: Path, prefix: str, name: str) -> str:
+    """Links to a figure's files: the PNG, and the PDF where the report wrote one."""
+    exts = ["png"] + (["pdf"] if (folder / f"{name}.pdf").exists() else [])
+    return " · ".join(f'<a href="{prefix}{name}.{e}">{html.escape(name)}.{e}</a>' for e in exts)
+
+
 def _embed_images(page: str, folder: Path, embed: bool = True) -> str:
     """Every <img> of a PNG file inside ``folder`` becomes a data: URI (``embed``) or stays
     a link; an image from anywhere else (``..``, an absolute path, a URL, a link that leads
@@ -91,7 +97,7 @@ def write(out: Path, title: str, sections: list[tuple[str, str, Path, list[str]]
         if figures:
             parts.append("<h3>Figures</h3>" + "".join(
                 f'<figure><img src="{prefix}{f}.png" alt="{html.escape(f)}">'
-                f'<figcaption><a href="{prefix}{f}.pdf">{html.escape(f)}.pdf</a></figcaption>'
+                f'<figcaption>{_figure_links(folder, prefix, f)}</figcaption>'
                 "</figure>" for f in figures))
     page = ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
             f"<title>{html.escape(title)}</title><style>{STYLE}</style></head><body>"

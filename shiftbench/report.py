@@ -148,6 +148,8 @@ class CaseReport:
     accuracy: pd.DataFrame | None = None
     #: particle figures coloured by these fields besides the surface class (PARTICLE_FIELDS)
     particle_fields: tuple[str, ...] = ()
+    #: the files each figure is written as (PNG always; PDF when the report is asked for it)
+    formats: tuple[str, ...] = ("png",)
 
     @property
     def declared(self) -> type[Case]:
@@ -198,9 +200,10 @@ class CaseReport:
         return method_colors(self.sm["label"])
 
     def save(self, fig, name: str) -> str:
-        """Write fig as name.png and name.pdf into the report folder and close it."""
+        """Write fig as name.png (and name.pdf with ``formats``) into the report folder and
+        close it."""
         import matplotlib.pyplot as plt
-        for ext in ("png", "pdf"):
+        for ext in self.formats:
             fig.savefig(self.out / f"{name}.{ext}", dpi=150)
         plt.close(fig)
         self.figures.append(name)
@@ -946,13 +949,14 @@ def _load_all(folders: list[Path], note=None) -> tuple[pd.DataFrame, pd.DataFram
 
 def build(results_dir, out: Path | None = None, registry=None, command: str = "",
           baseline: str | None = None, note=None, particle_fields=(),
-          embed_figures: bool = True) -> Path:
+          embed_figures: bool = True, pdf: bool = False) -> Path:
     """Write the report of results_dir (a folder, or a list of folders read as one) into out
     (default results_dir/report): one set of tables and figures per case (in a subfolder per
     case when there are several), the scorecard, index.md and index.html. ``baseline`` is the
     label relative CPU times divide by (default: the invocation's, else the no-op shifter's
     runs). ``note(text)`` is told of each case reported without its declarations (its plugin
-    is not loaded here); ``embed_figures``: the figures inside index.html, else linked."""
+    is not loaded here); ``embed_figures``: the figures inside index.html, else linked;
+    ``pdf``: every figure also as a PDF (vector) file."""
     from shiftbench.provenance import versions
     folders = [Path(f) for f in (results_dir if isinstance(results_dir, (list, tuple))
                                  else [results_dir])]
@@ -989,7 +993,8 @@ def build(results_dir, out: Path | None = None, registry=None, command: str = ""
         folder = re.sub(r"[^A-Za-z0-9_.-]+", "_", section).strip("_")  # A0=100 -> A0_100
         where = results.real_folder(out / folder) if len(cases) > 1 else out
         cr = CaseReport(section, cls, cts, csm, results_dir, where, baseline,
-                        particle_fields=tuple(particle_fields))
+                        particle_fields=tuple(particle_fields),
+                        formats=("png", "pdf") if pdf else ("png",))
         tables = _case_report(cr)
         reports.append(cr)
         prefix = f"{folder}/" if len(cases) > 1 else ""

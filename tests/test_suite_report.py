@@ -79,10 +79,11 @@ def test_suite_resumes_and_reports(tmp_path):
     assert "2 run(s) done, 0 kept" in forced.stdout
     report = out / "report"
     for name in ("relative_cpu.md", "relative_cpu.csv", "accuracy.md", "accuracy.csv", "index.md",
-                 "timeseries_semi_axes.png", "timeseries_energies.pdf",
+                 "timeseries_semi_axes.png", "timeseries_energies.png",
                  "timeseries_mechanical_energy_error.png", "timeseries_shifted_particles.png",
                  "particles_t0.2_dx0.1.png"):
         assert (report / name).exists(), name
+    assert not list(report.glob("*.pdf"))  # vector files only when asked for (--pdf)
     # the runs end before the instants the droplet's table reads, and the report says so
     assert "before the instant(s) the table reads (15.687 s, 20 s)" in (
         report / "accuracy.md").read_text()
@@ -92,8 +93,12 @@ def test_suite_resumes_and_reports(tmp_path):
     assert t2.loc[t2.label == "no_shifting", "relative_cpu"].item() == pytest.approx(1.0)
     assert "delta_plus[max_shift=0.01]" in set(t2.label)
     # the report is rebuilt from the tables alone, into another folder
-    rebuilt = shiftbench("report", str(out), "--output", str(tmp_path / "rep2"))
+    rebuilt = shiftbench("report", str(out), "--output", str(tmp_path / "rep2"), "--pdf")
     assert rebuilt.returncode == 0, rebuilt.stderr
+    pngs = {p.stem for p in (tmp_path / "rep2").glob("*.png")}
+    assert pngs and pngs == {p.stem for p in (tmp_path / "rep2").glob("*.pdf")}
+    page = (tmp_path / "rep2" / "index.html").read_text()
+    assert 'href="timeseries_energies.pdf"' in page and 'href="timeseries_energies.png"' in page
     acc = pd.read_csv(tmp_path / "rep2" / "accuracy.csv")
     assert set(acc.label) == {"no_shifting", "delta_plus[max_shift=0.01]", "lniips"}
     assert shiftbench("report", str(tmp_path)).returncode == 2
