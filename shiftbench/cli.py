@@ -151,9 +151,10 @@ def _parser() -> argparse.ArgumentParser:
                      choices=("speed", "p", "shift"),
                      help="also draw the particles coloured by this field (speed, p, shift); "
                           "repeat for several")
-    rep.add_argument("--html", choices=("embed", "link"), default="embed",
-                     help="index.html with the figures inside it (embed, default: one file) or "
-                          "linking the PNG files beside it (link: a small page)")
+    rep.add_argument("--html", choices=("auto", "embed", "link"), default="auto",
+                     help="index.html with the figures inside it (embed: one file), linking the "
+                          "PNG files beside it (link: a small page), or inside while they total "
+                          "at most 3.5 MB (auto, the default: a page under 5 MB)")
     rep.add_argument("--pdf", action="store_true",
                      help="also write every figure as a PDF file (vector, for papers)")
     return p
@@ -682,7 +683,8 @@ def _cmd_report(args, registry) -> int:
     where = report.build(folders if len(folders) > 1 else folders[0], out, registry,
                          " ".join(["shiftbench", *sys.argv[1:]]),
                          args.baseline, note=_warn, particle_fields=args.particle_field,
-                         embed_figures=args.html == "embed", pdf=args.pdf)
+                         embed_figures={"auto": None, "embed": True, "link": False}[args.html],
+                         pdf=args.pdf)
     print(f"report written to {where}/")
     return 0
 

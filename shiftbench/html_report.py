@@ -65,13 +65,23 @@ def _body(path: Path, link_prefix: str) -> str:
     return _markdown(text)
 
 
+#: the most figure bytes a page embeds when asked to decide (embed=None): base64 makes it a
+#: third more, so the page stays under 5 MB and opens at once
+EMBED_LIMIT = 3_500_000
+
+
 def write(out: Path, title: str, sections: list[tuple[str, str, Path, list[str]]],
-          embed: bool = True) -> Path:
+          embed: bool | None = True) -> Path:
     """``out``/index.html from the report's files. ``sections``: (case, description, its
     folder, its figure names) in report order; the scorecard (``out``/scorecard.md) and the
     index's header (``out``/index.md up to its first case) come first. ``embed``: the
     figures inside the page (one file to send); False links the PNG files beside it (a page
-    that stays small, e.g. for reports kept in a repository)."""
+    that stays small, e.g. for reports kept in a repository); None embeds them when they
+    total at most EMBED_LIMIT bytes, else links them."""
+    if embed is None:
+        sizes = [(folder / f"{f}.png").stat().st_size for _, _, folder, figures in sections
+                 for f in figures if (folder / f"{f}.png").is_file()]
+        embed = sum(sizes) <= EMBED_LIMIT
     parts = [f"<h1>{html.escape(title)}</h1>"]
     nav = ['<a href="#scorecard">scorecard</a>'] if (out / "scorecard.md").exists() else []
     nav += [f'<a href="#{html.escape(case)}">{html.escape(case)}</a>' for case, *_ in sections]
@@ -96,7 +106,7 @@ def write(out: Path, title: str, sections: list[tuple[str, str, Path, list[str]]
                                f'<a href="{prefix}{name}.csv">{name}.csv</a></p>')
         if figures:
             parts.append("<h3>Figures</h3>" + "".join(
-                f'<figure><img src="{prefix}{f}.png" alt="{html.escape(f)}">'
+                f'<figure><img src="{prefix}{f}.png" alt="{html.escape(f)}" loading="lazy">'
                 f'<figcaption>{_figure_links(folder, prefix, f)}</figcaption>'
                 "</figure>" for f in figures))
     page = ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"

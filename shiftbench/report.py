@@ -971,13 +971,14 @@ def _load_all(folders: list[Path], note=None) -> tuple[pd.DataFrame, pd.DataFram
 
 def build(results_dir, out: Path | None = None, registry=None, command: str = "",
           baseline: str | None = None, note=None, particle_fields=(),
-          embed_figures: bool = True, pdf: bool = False) -> Path:
+          embed_figures: bool | None = None, pdf: bool = False) -> Path:
     """Write the report of results_dir (a folder, or a list of folders read as one) into out
     (default results_dir/report): one set of tables and figures per case (in a subfolder per
     case when there are several), the scorecard, index.md and index.html. ``baseline`` is the
     label relative CPU times divide by (default: the invocation's, else the no-op shifter's
     runs). ``note(text)`` is told of each case reported without its declarations (its plugin
-    is not loaded here); ``embed_figures``: the figures inside index.html, else linked;
+    is not loaded here); ``embed_figures``: the figures inside index.html (True), linked (False) or
+    inside when they total at most html_report.EMBED_LIMIT bytes (None);
     ``pdf``: every figure also as a PDF (vector) file."""
     from shiftbench.provenance import versions
     folders = [Path(f) for f in (results_dir if isinstance(results_dir, (list, tuple))

@@ -1,6 +1,7 @@
 """What a researcher reads: the scorecard across cases, the report as one web page, the
 particles as VTK files for ParaView."""
 import base64
+import shutil
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
@@ -179,3 +180,23 @@ def test_a_linked_page_points_at_the_figure_files(two_cases, tmp_path):
     page.feed((tmp_path / "r" / "index.html").read_text())
     assert page.images and all(src.endswith(".png") and (tmp_path / "r" / src).is_file()
                                for src in page.images), page.images
+
+
+def test_a_page_embeds_its_figures_only_while_they_stay_small(two_cases, tmp_path, monkeypatch):
+    """--html auto (the default): the figures inside index.html up to EMBED_LIMIT bytes in
+    all, linked (and loaded lazily) beyond it, so that a large report's page stays small."""
+    from shiftbench import html_report
+    folder = tmp_path / "r"
+    shutil.copytree(two_cases / "report", folder)
+    pngs = sorted(folder.rglob("*.png"))
+    total = sum(p.stat().st_size for p in pngs)
+    where = sorted({p.parent for p in pngs})
+    sections = [(w.name, "text", w, sorted(p.stem for p in w.glob("*.png"))) for w in where]
+    assert pngs
+    for limit, embedded in ((total, True), (total - 1, False)):
+        monkeypatch.setattr(html_report, "EMBED_LIMIT", limit)
+        page = _Page()
+        page.feed(html_report.write(folder, "t", sections, embed=None).read_text())
+        assert len(page.images) == len(pngs)
+        assert all(src.startswith("data:image/png;base64,") == embedded for src in page.images)
+    assert 'loading="lazy"' in (folder / "index.html").read_text()
