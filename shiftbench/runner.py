@@ -20,8 +20,8 @@ import numpy as np
 from shiftbench import machine, provenance, signals
 from shiftbench.api import Diverged, Shifter
 from shiftbench.schema import RESERVED, SNAPSHOT_FIELDS
-from shiftbench.simulation import (Simulation, force_columns, reading_instants, sample_times,
-                                   warm_up)
+from shiftbench.simulation import (Simulation, describe_non_finite, force_columns,
+                                   reading_instants, sample_times, warm_up)
 from shiftbench.spec import RunSpec, build_components, variant_label
 
 
@@ -165,11 +165,16 @@ class _Run:
         for target in sampler.targets[1:]:
             sim.advance_to(target, bar.update if bar is not None else None)
             if not sim.finite():
-                return "diverged", f"non-finite particle data at t = {sim.t:g} s"
-            speed = float(np.sqrt((sim.state.data[2:4] ** 2).sum(axis=0).max()))
-            if speed > speed_bound:
-                return "diverged", (f"max speed {speed:.3g} m/s exceeds the case's bound "
-                                    f"{speed_bound:.3g} m/s at t = {sim.t:g} s")
+                return "diverged", (f"non-finite particle data at t = {sim.t:g} s, step "
+                                    f"{sim.step} ({describe_non_finite(sim.state.data)})")
+            speeds = np.sqrt((sim.state.data[2:4] ** 2).sum(axis=0))
+            fastest = int(np.argmax(speeds))
+            if speeds[fastest] > speed_bound:
+                x, y = sim.state.data[0:2, fastest]
+                return "diverged", (f"max speed {speeds[fastest]:.3g} m/s exceeds the case's "
+                                    f"bound {speed_bound:.3g} m/s at t = {sim.t:g} s, step "
+                                    f"{sim.step} (particle {fastest} at x = {x:.4g}, "
+                                    f"y = {y:.4g} m)")
             sampler.take(sim)
             if bar is not None and sim.wall_s > 0:
                 bar.set_postfix_str(f"{sim.step / sim.wall_s:.0f} steps/s", refresh=False)

@@ -36,6 +36,24 @@ def _count_non_finite(a):
     return bad
 
 
+#: the rows of ParticleState.data, as a divergence names them
+_DATA_ROWS = ("x", "y", "u", "v", "rho")
+
+
+def describe_non_finite(data: np.ndarray) -> str:
+    """Which particle data went non-finite: the quantities (rows of ParticleState.data), how
+    many particles, and the first of them with its other values, for a divergence's reason
+    (on the failure path only: numpy is fine here)."""
+    bad = ~np.isfinite(data)
+    rows = [_DATA_ROWS[r] if r < len(_DATA_ROWS) else f"row {r}" for r in np.flatnonzero(bad.any(axis=1))]
+    particles = np.flatnonzero(bad.any(axis=0))
+    first = int(particles[0])
+    values = ", ".join(f"{_DATA_ROWS[r] if r < len(_DATA_ROWS) else r} = {data[r, first]:.4g}"
+                       for r in range(data.shape[0]))
+    return (f"{'/'.join(rows)} non-finite for {particles.size} of {data.shape[1]} particle(s); "
+            f"the first, particle {first}: {values}")
+
+
 @njit(cache=True, parallel=True)
 def _displacement_stats(dr):
     """(non-finite entries, particles moved, max |dr|^2) of a (2, N) displacement."""
@@ -134,7 +152,8 @@ class Simulation:
         self.t += dt
         self.step += 1
         if _count_non_finite(state.data):
-            raise Diverged("non-finite particle data after the solver step")
+            raise Diverged(f"non-finite particle data after the solver step of step {self.step} "
+                           f"({describe_non_finite(state.data)})")
         # the contract: a shifter returns its displacement and leaves the state alone; a copy
         # before and a compare after prove it, both outside the timings
         w1 = time.perf_counter()

@@ -1,6 +1,7 @@
 """What a hostile or unlucky user meets: Ctrl-C, plugins that exit or hang, runs that cannot
 succeed, names that would leave the output folder, and the first things people type."""
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -8,6 +9,7 @@ import textwrap
 import time
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -171,6 +173,28 @@ def test_wild_but_finite_state_is_diverged(tmp_path):
     assert out.returncode == 1, out.stderr
     sm = pd.read_parquet(tmp_path / "r" / "summary.parquet")
     assert sm.status.item() == "diverged" and "exceeds the case's bound 150 m/s" in sm.reason.item()
+    assert re.search(r"step \d+ \(particle \d+ at x = \S+, y = \S+ m\)", sm.reason.item())
+
+
+def test_a_divergence_names_the_step_the_particle_and_the_quantity():
+    """Two particles on one spot make the pair terms 0/0: the step that does it is named,
+    with the quantities that went non-finite, how many particles and the first of them."""
+    from shiftbench.api import Diverged
+    from shiftbench.registry import load
+    from shiftbench.simulation import Simulation, describe_non_finite
+    from shiftbench.spec import RunSpec, build_components
+    data = np.ones((5, 4))
+    data[4, 2], data[2, 3] = np.nan, np.inf
+    assert describe_non_finite(data) == ("u/rho non-finite for 2 of 4 particle(s); the first, "
+                                         "particle 2: x = 1, y = 1, u = 1, v = 1, rho = nan")
+    sim = Simulation(*build_components(load(), RunSpec("oscillating_droplet", "no_shifting",
+                                                       case_params={"dx": 0.1})))
+    sim.advance(sim.dt)
+    sim.state.data[0:2, 7] = sim.state.data[0:2, 8]
+    with pytest.raises(Diverged, match=r"after the solver step of step 2 \(([a-z]+/)*[a-z]+ "
+                                       r"non-finite for \d+ of \d+ particle\(s\); the first, "
+                                       r"particle \d+: x = "):
+        sim.advance(sim.dt)
 
 
 def test_suite_names_cannot_leave_the_output_folder(tmp_path):
