@@ -32,7 +32,7 @@ def deprecated(old: str, new: str, since: str = "0.2", removed: str = "0.3") -> 
 
 __all__ = ["API_VERSION", 
     "Parameter", "ParameterError", "Diverged", "Component", "ParticleState", "WallParticles",
-    "ShiftContext", "MeasureContext", "SUPPORTS", "FREE_SURFACE_TREATMENTS",
+    "ShiftContext", "MeasureContext", "SUPPORTS", "FREE_SURFACE_TREATMENTS", "READING_STATISTICS",
     "ShiftResult", "Shifter", "Case", "Solver", "Metric", "Reading", "Reference", "Comparison",
 ]
 
@@ -477,14 +477,38 @@ class Reading:
 
     ``t = None`` reads the last sample of a completed run (its t_end); a float is an
     instant the runner samples exactly, and a run that stops before it leaves the cell empty.
+    ``over``: ``instant`` (the value at t), or a statistic of the metric over the run from
+    its start to t (to t_end for None): ``rms`` (time-weighted root mean square, the
+    trapezoidal rule over the samples) or ``max`` (largest magnitude) — a measure that does
+    not hang on one instant of an oscillating error.
     """
 
     metric: str
     t: float | None = None
+    over: str = "instant"
+
+    def __post_init__(self):
+        if self.over not in READING_STATISTICS:
+            raise ValueError(f"Reading({self.metric!r}).over = {self.over!r}: expected one of "
+                             f"{', '.join(READING_STATISTICS)}")
 
     @property
     def key(self) -> str:
-        return self.metric if self.t is None else f"{self.metric}@{self.t:g}"
+        """The accuracy-table column: metric[_over][@t]."""
+        name = self.metric if self.over == "instant" else f"{self.metric}_{self.over}"
+        return name if self.t is None else f"{name}@{self.t:g}"
+
+    @property
+    def label(self) -> str:
+        """As a table header shows it: 'metric @ 15.687 s', 'metric RMS to 20 s'."""
+        if self.over == "instant":
+            return f"{self.metric} @ {'end' if self.t is None else f'{self.t:g} s'}"
+        to = "the end" if self.t is None else f"{self.t:g} s"
+        return f"{self.metric} {'RMS' if self.over == 'rms' else 'max |.|'} to {to}"
+
+
+#: what a Reading takes of its metric: the value at an instant, or a statistic up to it
+READING_STATISTICS = ("instant", "rms", "max")
 
 
 @dataclass(frozen=True)

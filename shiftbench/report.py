@@ -108,10 +108,30 @@ def reading_value(run: pd.DataFrame, reading: Reading, completed: bool) -> float
     """The value of a reading in one run's rows (NaN when the run did not reach the instant)."""
     if reading.metric not in run.columns or run.empty:
         return math.nan
+    if reading.over != "instant":
+        return _statistic(run, reading, completed)
     if reading.t is None:
         return float(run[reading.metric].iloc[-1]) if completed else math.nan
     sel = run[np.isclose(run["t"], reading.t, rtol=0, atol=1e-9)]
     return float(sel[reading.metric].iloc[-1]) if len(sel) else math.nan
+
+
+def _statistic(run: pd.DataFrame, reading: Reading, completed: bool) -> float:
+    """RMS (trapezoidal in time) or largest magnitude of a metric from the run's start to the
+    reading's instant (its end for None); NaN when the run did not get there."""
+    t = run["t"].to_numpy(float)
+    end = t[-1] if reading.t is None else reading.t
+    if not (completed if reading.t is None else t[-1] >= end - 1e-9):
+        return math.nan
+    keep = t <= end + 1e-9
+    v = run[reading.metric].to_numpy(float)[keep]
+    t, v = t[keep][np.isfinite(v)], v[np.isfinite(v)]
+    if v.size == 0:
+        return math.nan
+    if reading.over == "max":
+        return float(np.abs(v).max())
+    span = t[-1] - t[0]
+    return float(np.sqrt(np.trapezoid(v * v, t) / span)) if span > 0 else float(abs(v[-1]))
 
 
 def numeric_metrics(ts: pd.DataFrame) -> list[str]:
@@ -441,8 +461,7 @@ def _markdown(df: pd.DataFrame, empty: str) -> str:
 def _reading_header(cr: CaseReport, r: Reading) -> str:
     m = cr.metric(r.metric)
     unit = "%" if m.relative else m.unit
-    at = "end" if r.t is None else f"{r.t:g} s"
-    return md.text(f"{r.metric} @ {at}" + (f" [{unit}]" if unit not in ("-", "") else ""))
+    return md.text(r.label + (f" [{unit}]" if unit not in ("-", "") else ""))
 
 
 def accuracy_markdown(cr: CaseReport, acc: pd.DataFrame) -> str:

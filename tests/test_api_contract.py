@@ -45,6 +45,7 @@ DOCUMENTED = {
                   "convert", "describe"],
     "MeasureContext": ["eos", "forces", "force"],
     "Pairs": ["i", "j", "rx", "ry", "r", "vol", "wall", "sum"],
+    "Reading": ["metric", "t", "over", "key", "label"],
 }
 #: names of API 0.1 that were removed or renamed: (class, name, the replacement the warning names)
 DEPRECATED = [("ShiftContext", "wall", "state.walls"),

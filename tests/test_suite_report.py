@@ -4,6 +4,7 @@ import re
 import subprocess
 import sys
 
+import numpy as np
 import pandas as pd
 
 import pytest
@@ -267,3 +268,24 @@ def test_a_method_without_its_ratio_is_told_why(tmp_path):
     text = (out / "report" / "relative_cpu.md").read_text()
     assert "`delta_plus` at dx = 0.1: its baseline ran in another invocation" in text, text
     assert "rerun the cell" in text
+
+
+def test_a_reading_over_the_run_is_its_rms_or_its_largest_magnitude():
+    """Reading(over=rms|max): the time-weighted RMS or the largest |value| from the start to
+    the instant (the end for None); NaN when the run did not get there; a wrong word is an
+    error naming the choices."""
+    from shiftbench.api import Reading
+    from shiftbench.report import reading_value
+    t = np.concatenate([np.linspace(0.0, 2.0, 401), [2.0 + 1e-3]])  # uneven last step
+    run = pd.DataFrame({"t": t, "e": np.sin(np.pi * t) * 0.1})
+    rms = reading_value(run, Reading("e", 2.0, over="rms"), completed=True)
+    assert rms == pytest.approx(0.1 / np.sqrt(2.0), rel=1e-4)
+    assert reading_value(run, Reading("e", 0.5, over="max"), True) == pytest.approx(0.1)
+    assert reading_value(run, Reading("e", 0.25, over="max"), True) == pytest.approx(
+        0.1 * np.sin(np.pi / 4), rel=1e-6)
+    assert np.isnan(reading_value(run, Reading("e", 3.0, over="rms"), True))  # not reached
+    assert np.isnan(reading_value(run, Reading("e", None, over="rms"), completed=False))
+    assert Reading("e", 20.0, over="rms").key == "e_rms@20"
+    assert Reading("e", 20.0, over="max").label == "e max |.| to 20 s"
+    with pytest.raises(ValueError, match="expected one of instant, rms, max"):
+        Reading("e", 1.0, over="mean")

@@ -104,6 +104,9 @@ class OscillatingDroplet(Case):
         Reading("axis_error_a_extent", T_PAPER), Reading("axis_error_b_extent", T_PAPER),
         Reading("mechanical_energy_error", T_END), Reading("area_error", T_END),
         Reading("volume_error", T_END),
+        # 15.687 s falls near a trough of every method's axis error: the whole run's measure too
+        Reading("axis_error_a", T_END, over="rms"), Reading("axis_error_b", T_END, over="rms"),
+        Reading("axis_error_a", T_END, over="max"), Reading("axis_error_b", T_END, over="max"),
     )
     headlines = (Reading("axis_error_a", T_PAPER), Reading("axis_error_b", T_PAPER),
                  Reading("mechanical_energy_error", T_END))
