@@ -725,6 +725,14 @@ class Case(Component):
         return {}
 
     @classmethod
+    def report_tables(cls, report) -> list[str]:
+        """Tables of the case's own beyond the accuracy and cost tables (e.g. a paper's claims
+        against the measured values): compute them from ``report`` (its ``accuracy`` table,
+        ``ts``, ``sm``) and write each with ``report.save_table(frame, name, title, text)``,
+        which also lists it in the report's index; return the names. Default none."""
+        return []
+
+    @classmethod
     def report_figures(cls, report) -> list[str]:
         """Figures of the case's own beyond the generic ones: draw them with ``report``
         (a :class:`shiftbench.report.CaseReport`: its tables, snapshots, labels and

@@ -70,16 +70,15 @@ def _body(path: Path, link_prefix: str) -> str:
 EMBED_LIMIT = 3_500_000
 
 
-def write(out: Path, title: str, sections: list[tuple[str, str, Path, list[str]]],
-          embed: bool | None = True) -> Path:
+def write(out: Path, title: str, sections: list[tuple], embed: bool | None = True) -> Path:
     """``out``/index.html from the report's files. ``sections``: (case, description, its
-    folder, its figure names) in report order; the scorecard (``out``/scorecard.md) and the
+    folder, its figure names[, its own tables as (file stem, title)]) in report order; the scorecard (``out``/scorecard.md) and the
     index's header (``out``/index.md up to its first case) come first. ``embed``: the
     figures inside the page (one file to send); False links the PNG files beside it (a page
     that stays small, e.g. for reports kept in a repository); None embeds them when they
     total at most EMBED_LIMIT bytes, else links them."""
     if embed is None:
-        sizes = [(folder / f"{f}.png").stat().st_size for _, _, folder, figures in sections
+        sizes = [(folder / f"{f}.png").stat().st_size for _, _, folder, figures, *_ in sections
                  for f in figures if (folder / f"{f}.png").is_file()]
         embed = sum(sizes) <= EMBED_LIMIT
     parts = [f"<h1>{html.escape(title)}</h1>"]
@@ -94,14 +93,14 @@ def write(out: Path, title: str, sections: list[tuple[str, str, Path, list[str]]
                      + _body(out / "scorecard.md", "")
                      + '<p><a href="scorecard.md">scorecard.md</a> · '
                        '<a href="scorecard.csv">scorecard.csv</a></p>')
-    for case, description, folder, figures in sections:
+    for case, description, folder, figures, *own in sections:
         prefix = "" if folder == out else f"{folder.relative_to(out).as_posix()}/"
         parts.append(f'<h2 id="{html.escape(case)}">{html.escape(case)}</h2>'
                      f"<p>{html.escape(description)}</p>")
-        for name, heading in (("accuracy", "Accuracy"), ("relative_cpu", "Relative CPU time"),
-                              ("scaling", "Scaling")):
+        for name, heading in (("accuracy", "Accuracy"), *(own[0] if own else ()),
+                              ("relative_cpu", "Relative CPU time"), ("scaling", "Scaling")):
             if (folder / f"{name}.md").exists():
-                parts.append(f"<h3>{heading}</h3>" + _body(folder / f"{name}.md", prefix)
+                parts.append(f"<h3>{html.escape(heading)}</h3>" + _body(folder / f"{name}.md", prefix)
                              + f'<p><a href="{prefix}{name}.md">{name}.md</a> · '
                                f'<a href="{prefix}{name}.csv">{name}.csv</a></p>')
         if figures:

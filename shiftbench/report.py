@@ -145,6 +145,10 @@ def numeric_metrics(ts: pd.DataFrame) -> list[str]:
 
 # -- one case's part of a report -----------------------------------------------------------------
 
+#: the tables the report writes itself, which a case's own may not replace
+_OWN_TABLES = frozenset({"accuracy", "relative_cpu", "scaling", "phases", "scorecard", "index"})
+
+
 @dataclass
 class CaseReport:
     """One case's tables and where its figures go; what a case's ``report_figures`` receives.
@@ -170,6 +174,8 @@ class CaseReport:
     particle_fields: tuple[str, ...] = ()
     #: the files each figure is written as (PNG always; PDF when the report is asked for it)
     formats: tuple[str, ...] = ("png",)
+    #: the case's own tables written with save_table: (file stem, title)
+    tables: list[tuple[str, str]] = field(default_factory=list)
 
     @property
     def declared(self) -> type[Case]:
@@ -234,6 +240,19 @@ class CaseReport:
         self.figures.append(name)
         return name
 
+    def save_table(self, frame: pd.DataFrame, name: str, title: str, text: str = "") -> str:
+        """Write a table of the case's own as name.csv and name.md (the title, ``text`` as
+        Markdown and the table), shown in the case's part of index.md and index.html; returns
+        the name. ``text`` is the case's own prose: escape values it did not write (md.text)."""
+        if not re.fullmatch(r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}", name) or name in _OWN_TABLES:
+            raise ValueError(f"report table name {name!r}: a plain file name (letters, digits, _ . -) "
+                             f"other than {', '.join(sorted(_OWN_TABLES))}")
+        frame.to_csv(self.out / f"{name}.csv", index=False)
+        (self.out / f"{name}.md").write_text(f"# {md.text(title)}\n\n" + (f"{text}\n\n" if text else "")
+                                             + _markdown(frame, "nothing to show"))
+        self.tables.append((name, title))
+        return name
+
 
 #: the resolution of a report's PNG figures [dots per inch]
 SCREEN_DPI = 100
@@ -250,6 +269,8 @@ def _save_screen_png(fig, path: Path) -> None:
     with Image.open(buffer) as image:
         # the fast octree: 30 ms a figure, less than writing the full-colour file
         image.convert("RGB").quantize(256, method=Image.Quantize.FASTOCTREE).save(path)
+
+
 
 
 def accuracy_table(cr: CaseReport) -> pd.DataFrame:
@@ -935,10 +956,12 @@ def _case_report(cr: CaseReport) -> str:
         _scaling_figure(cr, scal)
         tables.append("[Scaling](scaling.md)")
     if cr.cls is not None:
-        try:
-            cr.cls.report_figures(cr)
-        except Exception as exc:  # a case's own figure must not cost the rest of the report
-            cr.notes.append(f"the case's own figures failed: {type(exc).__name__}: {exc}")
+        for hook, what in ((cr.cls.report_tables, "tables"), (cr.cls.report_figures, "figures")):
+            try:
+                hook(cr)
+            except Exception as exc:  # a case's own part must not cost the rest of the report
+                cr.notes.append(f"the case's own {what} failed: {type(exc).__name__}: {exc}")
+    tables += [f"[{md.text(title)}]({name}.md)" for name, title in cr.tables]
     return tables
 
 
@@ -1065,7 +1088,7 @@ def build(results_dir, out: Path | None = None, registry=None, command: str = ""
     from shiftbench import html_report
     html_report.write(out, "shiftbench report", [
         (cr.case, cr.cls.description if cr.cls is not None else "(case not registered here)",
-         cr.out, list(cr.figures)) for cr in reports], embed=embed_figures)
+         cr.out, list(cr.figures), list(cr.tables)) for cr in reports], embed=embed_figures)
     return out
 
 

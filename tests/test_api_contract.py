@@ -26,7 +26,7 @@ DOCUMENTED = {
                 "declaration_error"],
     "Case": ["name", "description", "parameters", "build", "measure", "check", "add_body_force",
              "warmup_copy", "estimated_particles", "speed_bound", "wall_motion", "periodic_box",
-             "exact_outline", "snapshot_window", "snapshot_fields", "report_figures",
+             "exact_outline", "snapshot_window", "snapshot_fields", "report_figures", "report_tables",
              "suites_dir", "metric", "require_spacings", "h", "metrics", "readings", "headlines",
              "summary", "comparisons", "references", "sample_instants", "sample_dt",
              "default_suite", "nu", "alpha", "viscous_term", "pressure_force", "wall_slip",

@@ -289,3 +289,39 @@ def test_a_reading_over_the_run_is_its_rms_or_its_largest_magnitude():
     assert Reading("e", 20.0, over="max").label == "e max |.| to 20 s"
     with pytest.raises(ValueError, match="expected one of instant, rms, max"):
         Reading("e", 1.0, over="mean")
+
+
+def test_the_droplets_claims_table_follows_the_measured_values():
+    """The claims ledger is computed from the accuracy table and the time series: the paper's
+    own values give 'reproduced' everywhere, a halved or sign-flipped value does not, a
+    method that did not run gives 'not measured'; the finest dx stands in for 0.01."""
+    from shiftbench_cases.oscillating_droplet import claims
+
+    def tables(dx, a=0.022, b=0.024, e_l=-0.057, e_x=-0.1, share=0.05, cpu_l=1.36):
+        acc = pd.DataFrame([
+            {"label": "lniips", "dx": dx, "status": "completed", "axis_error_a@15.687": a,
+             "axis_error_b@15.687": b, "mechanical_energy_error@20": e_l, "relative_cpu": cpu_l},
+            {"label": "delta_plus", "dx": dx, "status": "completed",
+             "mechanical_energy_error@20": e_x, "relative_cpu": 1.10}])
+        ts = pd.DataFrame({"label": "lniips", "dx": dx, "repeat": 0, "t": [0.0, 0.1, 0.2],
+                           "shift_system_fraction_mean": [0.0, 0.02, 0.03],
+                           "shift_system_fraction_max": [0.0, share, 0.01]})
+        return claims.ledger(acc, ts)
+
+    paper, dx = tables(0.01)
+    verdicts = dict(zip(paper["claim"], paper["verdict"]))
+    more = "43 % more dissipation than Explicit at tU/R = 20: |E_L| / |E_X| - 1"
+    assert verdicts.pop(more) == "not reproduced"  # the two readings exclude each other
+    assert dx == 0.01 and set(verdicts.values()) == {"reproduced"}, paper  # 1 - 0.057/0.1 = 0.43
+    worse, dx = tables(0.02, b=0.012, e_l=-0.143, share=0.08, cpu_l=1.50)
+    assert dx == 0.02
+    got = dict(zip(worse["claim"], worse["verdict"]))
+    assert got["semi-minor axis error at tU/R = 15.687 (L-NIIPS)"] == "not reproduced"
+    assert got["43 % less dissipation than Explicit at tU/R = 20: 1 - |E_L| / |E_X|"] == "not reproduced"
+    assert got["43 % more dissipation than Explicit at tU/R = 20: |E_L| / |E_X| - 1"] == "reproduced"
+    assert got["under 7 % of the particles in the linear system in every step (Fig. 6)"] == "not reproduced"
+    assert got["relative CPU of L-NIIPS (Table II)"] == "not reproduced"
+    assert got["relative CPU of Explicit (Table II)"] == "reproduced"
+    acc = pd.DataFrame([{"label": "lniips", "dx": 0.05, "status": "completed"}])
+    alone, _ = claims.ledger(acc, pd.DataFrame({"label": [], "dx": [], "repeat": [], "t": []}))
+    assert set(alone["verdict"]) == {"not measured"}

@@ -217,6 +217,13 @@ class OscillatingDroplet(Case):
         return ellipse_outline(a, b)
 
     @classmethod
+    def report_tables(cls, report) -> list[str]:
+        """The NIIPS paper's claims against the measured values (claims.md, generated from the
+        report's tables; cases/oscillating_droplet/claims.py)."""
+        from shiftbench_cases.oscillating_droplet import claims
+        return claims.write(report)
+
+    @classmethod
     def report_figures(cls, report) -> list[str]:
         """The paper's Figs. 3-4: particles at tU/R = 15.687 with two zooms (tip of the major
         axis, flank of the minor axis), one row per method, per dx; and its Fig. 6: the share
