@@ -30,15 +30,22 @@ def _value(acc: pd.DataFrame, label: str, key: str) -> float:
     return float(pd.to_numeric(rows[key], errors="coerce").median())
 
 
-def _system_share(ts: pd.DataFrame, dx: float) -> tuple[float, float]:
-    """(mean, largest) share of the particles in the linear system over the steps of the
-    implicit method's first repetition at dx (NaN without the columns)."""
+#: the start-up the droplet needs to leave its lattice [s]: the system share is also given
+#: after it, so that a reader sees whether the claim fails at the start only
+STARTUP = 1.0
+
+
+def _system_share(ts: pd.DataFrame, dx: float) -> tuple[float, float, float]:
+    """(mean, largest, largest after STARTUP) share of the particles in the linear system over
+    the steps of the implicit method's first repetition at dx (NaN without the columns)."""
     cols = ("shift_system_fraction_mean", "shift_system_fraction_max")
     run = ts[(ts["label"] == IMPLICIT) & (ts["dx"] == dx)]
     if run.empty or not all(c in run for c in cols):
-        return math.nan, math.nan
+        return math.nan, math.nan, math.nan
     run = run[run["repeat"] == run["repeat"].min()].sort_values("t").iloc[1:]
-    return float(run[cols[0]].mean()), float(run[cols[1]].max())
+    later = run.loc[run["t"] > STARTUP, cols[1]]
+    return (float(run[cols[0]].mean()), float(run[cols[1]].max()),
+            float(later.max()) if len(later) else math.nan)
 
 
 def _verdict(ours: float, paper: float, tolerance: float | None, *, below: bool = False) -> str:
@@ -62,7 +69,7 @@ def ledger(acc: pd.DataFrame, ts: pd.DataFrame) -> tuple[pd.DataFrame, float | N
     e_explicit = _value(acc, EXPLICIT, "mechanical_energy_error@20")
     r_implicit = _value(acc, IMPLICIT, "relative_cpu")
     r_explicit = _value(acc, EXPLICIT, "relative_cpu")
-    mean_share, max_share = _system_share(ts, dx)
+    mean_share, max_share, later_share = _system_share(ts, dx)
     rows = [  # (claim, the paper's value, ours, relative tolerance; None: "below it")
         ("semi-major axis error at tU/R = 15.687 (L-NIIPS)", 0.022,
          _value(acc, IMPLICIT, "axis_error_a@15.687"), axis),
@@ -85,8 +92,12 @@ def ledger(acc: pd.DataFrame, ts: pd.DataFrame) -> tuple[pd.DataFrame, float | N
         "reproduced when": "below it" if tol is None else f"within {tol:.0%} of it",
         "verdict": _verdict(ours, paper, tol, below=tol is None)}
         for claim, paper, ours, tol in rows])
-    table.attrs["mean_share"] = mean_share
+    table.attrs.update(mean_share=mean_share, later_share=later_share)
     return table, dx
+
+
+def _fraction(value: float) -> str:
+    return f"{value:.4f}" if math.isfinite(value) else "not measured"
 
 
 def write(report) -> list[str]:
@@ -104,12 +115,10 @@ def write(report) -> list[str]:
             "2.2 %), relative CPU times ratios; a tolerance is relative to the paper's value. "
             "The two dissipation rows are the two readings of \"enhances the dissipation by "
             "43 %\"; E is the mechanical-energy error at tU/R = 20. The system share is the "
-            "largest over the steps (its mean: "
-            + (f"{table.attrs['mean_share']:.3f}" if math.isfinite(table.attrs["mean_share"])
-               else "not measured")
-            + "). One instant can mislead: 15.687 s lies near a trough of the axis errors; "
+            f"largest over the steps (its mean: {_fraction(table.attrs['mean_share'])}; the "
+            f"largest after t = {STARTUP:g} s: {_fraction(table.attrs['later_share'])}). One instant can mislead: 15.687 s lies near a trough of the axis errors; "
             "over the whole run L-NIIPS's RMS axis errors are "
-            + " and ".join(f"{v:.4f}" if math.isfinite(v) else "not measured" for v in rms.values())
+            + " and ".join(_fraction(v) for v in rms.values())
             + " (semi-major, semi-minor; accuracy.md has every method's). Generated from the "
             "report's tables by cases/oscillating_droplet/claims.py.")
     return [report.save_table(table, "claims", "The NIIPS paper's claims, measured", text)]

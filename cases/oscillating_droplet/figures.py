@@ -86,11 +86,12 @@ def system_share_figures(report, paper_share: float) -> list[str]:
     if "shift_system_fraction_mean" not in ts:
         return []
     names = []
+    colors = report.colors()  # each method's colour in every figure of the report
     for dx, g in ts[ts["shift_system_fraction_mean"].notna()].groupby("dx", sort=True):
         fig, ax = plt.subplots(figsize=(7.4, 5.0), layout="constrained")
-        for k, (label, runs) in enumerate(g.groupby("label", sort=False)):
+        for label, runs in g.groupby("label", sort=False):
             run = runs[runs["repeat"] == runs["repeat"].min()].sort_values("t").iloc[1:]
-            color = f"C{k}"
+            color = colors[label]
             ax.plot(run["t"], 100 * run["shift_system_fraction_mean"], color=color, lw=1.2,
                     label=f"{label}: in the system (step mean)")
             ax.plot(run["t"], 100 * run["shift_system_fraction_max"], color=color, lw=0.5,
