@@ -223,9 +223,9 @@ IMPLICIT_PARAMETERS = {
                           "way the loop then ends (Algorithm 1); docs/equations.md §6.3",
                           choices=("particle", "global")),
     "max_outer": Parameter(20, "-", "maximum outer iterations per call", low=1),
-    "on_rise": Parameter("stop", "-", "an outer iteration that raises L_inf: ends the loop "
-                         "(stop) or not (continue, Algorithm 1 as written); "
-                         "docs/equations.md §6.3", choices=("stop", "continue")),
+    "on_rise": Parameter("continue", "-", "an outer iteration that raises L_inf: the loop "
+                         "goes on (continue, Algorithm 1 as written) or ends (stop, our "
+                         "safeguard); docs/equations.md §6.3", choices=("continue", "stop")),
     "free_surface": Parameter("literal", "-", "free-surface treatment (docs/equations.md §6.5)",
                               choices=FREE_SURFACE_MODES),
     "surface_detector": Parameter("marrone", "-", "free-surface detector", choices=("marrone", "lambda")),

@@ -96,6 +96,18 @@ def ledger(acc: pd.DataFrame, ts: pd.DataFrame) -> tuple[pd.DataFrame, float | N
     return table, dx
 
 
+def _implicit_choices(sm: pd.DataFrame, dx: float) -> str:
+    """The loop and surface choices the implicit method's run recorded (its ``params``)."""
+    import json
+    rows = sm[(sm["label"] == IMPLICIT) & (sm["dx"] == dx)]
+    try:
+        params = json.loads(rows["params"].iloc[0])["shifter"]
+    except (IndexError, KeyError, TypeError, ValueError):
+        return "parameters not recorded"
+    return ", ".join(f"{k}={params[k]}" for k in ("on_rise", "free_surface", "cap_mode")
+                     if k in params)
+
+
 def _fraction(value: float) -> str:
     return f"{value:.4f}" if math.isfinite(value) else "not measured"
 
@@ -110,7 +122,9 @@ def write(report) -> list[str]:
     setup = ("the paper's resolution" if dx == PAPER_DX else
              f"dx = {dx:g} m, not the paper's {PAPER_DX:g} m: read the verdicts with that in mind")
     reproduced = int((table["verdict"] == "reproduced").sum())
-    text = (f"Measured at dx = {dx:g} m ({setup}) with every method at its defaults: "
+    ran = _implicit_choices(report.sm, dx)
+    text = (f"Measured at dx = {dx:g} m ({setup}) with every method at the defaults of its "
+            f"run (L-NIIPS: {ran}): "
             f"{reproduced} of {len(table)} claims reproduced. Values are fractions (0.022 = "
             "2.2 %), relative CPU times ratios; a tolerance is relative to the paper's value. "
             "The two dissipation rows are the two readings of \"enhances the dissipation by "
