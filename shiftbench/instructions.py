@@ -88,12 +88,18 @@ def count(spec: RunSpec, steps: int, plugins_dirs=()) -> dict:
                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
              for k in (0, steps)]
     totals = []
-    for proc in procs:
-        _, err = proc.communicate()
-        found = re.findall(r"Collected\s*:\s*(\d+)", err)
-        if proc.returncode != 0 or not found:
-            raise Unavailable(f"callgrind failed (exit {proc.returncode}): {_last_line(err)}")
-        totals.append(int(found[-1]))
+    try:
+        for proc in procs:
+            _, err = proc.communicate()
+            found = re.findall(r"Collected\s*:\s*(\d+)", err)
+            if proc.returncode != 0 or not found:
+                raise Unavailable(f"callgrind failed (exit {proc.returncode}): {_last_line(err)}")
+            totals.append(int(found[-1]))
+    finally:  # Ctrl-C, SIGTERM or a failed count: no valgrind is left running for minutes
+        for proc in procs:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
     return {"instructions_per_step": (totals[1] - totals[0]) / steps,
             "instructions_steps": steps,
             "instructions_target": f"callgrind, {TARGET['NUMBA_CPU_NAME']}, 1 thread"}

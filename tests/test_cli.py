@@ -165,3 +165,46 @@ def test_instruction_counts_become_relative_instructions(tmp_path):
     assert rel.loc["no_shifting", "relative_instructions"] == 1.0
     assert rel.loc["delta_plus", "repeats"] == 2  # the CPU ratios still use both repetitions
     assert "relative_instructions" in (tmp_path / "report" / "relative_cpu.md").read_text()
+
+
+def test_an_interrupted_count_leaves_no_valgrind_running(tmp_path, monkeypatch):
+    """Ctrl-C or SIGTERM while the two counting processes run: both are ended before the
+    interruption goes on (they would otherwise run on for minutes)."""
+    import signal
+    import time
+    from shiftbench import instructions
+    from shiftbench.spec import RunSpec
+    tool = tmp_path / "valgrind"
+    tool.write_text("#!/bin/sh\nexec sleep 60\n")
+    tool.chmod(0o755)
+    started = []
+    popen = subprocess.Popen
+
+    def recording_popen(*args, **kw):
+        started.append(popen(*args, **kw))
+        return started[-1]
+
+    monkeypatch.setattr(instructions, "valgrind", lambda: str(tool))
+    monkeypatch.setattr(instructions, "_child", lambda spec, steps, dirs: [str(steps)])
+    monkeypatch.setattr(instructions.subprocess, "run",
+                        lambda *a, **k: subprocess.CompletedProcess(a, 0, "", ""))
+    monkeypatch.setattr(instructions.subprocess, "Popen", recording_popen)
+
+    def interrupt(*_):
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGALRM, interrupt)
+    signal.setitimer(signal.ITIMER_REAL, 0.5)
+    try:
+        begun = time.monotonic()
+        with pytest.raises(KeyboardInterrupt):
+            instructions.count(RunSpec("oscillating_droplet", "no_shifting"), 5)
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+    alive = [p for p in started if p.poll() is None]
+    for p in alive:  # what the fix must do, so that a failing test leaves nothing behind
+        p.kill()
+        p.wait()
+    assert len(started) == 2 and time.monotonic() - begun < 10
+    assert not alive, f"{len(alive)} counting process(es) left running"
