@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import json
 import os
+import queue
 import subprocess
 import sys
+import threading
 
 from shiftbench import compiled, signals
 from shiftbench.simulation import warm_up
@@ -61,6 +63,12 @@ def prime_cache(specs: list[RunSpec], plugins_dirs=(), note=None,
         outcome = _run_prime_child(todo, plugins_dirs, note, timeout, skip, verbose=fresh)
         if outcome is None:
             return crashed
+        if outcome.get("hung"):  # a loop no cache makes: the plugin's, without a retry
+            why = f"{outcome['what']} during {outcome['stage']['text']}: the code of " \
+                  f"{outcome['stage']['owner']}"
+            crashed[todo[outcome["stage"]["config"]]] = why
+            note(f"{why}; its runs are failed, the others run")
+            continue
         if outcome.get("stage") and not outcome["cache_ok"]:
             again = _on_empty_cache(todo, plugins_dirs, timeout, skip)
             if again is not None and again.get("stage") == outcome["stage"]:
@@ -121,8 +129,22 @@ def _run_prime_child(configs, plugins_dirs, note, timeout, skip=(), verbose=Fals
                             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
                             env=env)
     stage, result = {"text": "start-up", "owner": "shiftbench or a plugin it imports"}, None
+    lines = _lines_of(proc.stdout)
+    # the child's own alarm ends a warm-up over the time limit unless compiled code holds
+    # it: then this process ends the child a little later, and the plugin's runs fail
+    patience = None if not timeout else timeout + 5.0 + 0.1 * timeout
     try:
-        for line in proc.stdout:
+        while True:
+            try:
+                line = lines.get(timeout=patience if "config" in stage else None)
+            except queue.Empty:
+                proc.kill()
+                proc.wait()
+                return {"what": f"did not finish within the time limit of {timeout:g} s "
+                                "(held in compiled code)", "stage": stage, "cache_ok": True,
+                        "hung": True}
+            if line is None:
+                break
             kind, _, text = line.rstrip("\n").partition(" ")
             if kind == "stage":
                 stage = json.loads(text)
@@ -156,6 +178,18 @@ def _run_prime_child(configs, plugins_dirs, note, timeout, skip=(), verbose=Fals
         return {"what": f"crashed the process (signal {-proc.returncode})", "stage": stage,
                 "cache_ok": False}
     return None
+
+
+def _lines_of(stream) -> queue.Queue:
+    """The lines of ``stream`` as a thread reads them, then None: a read that can time out."""
+    lines: queue.Queue = queue.Queue()
+
+    def read():
+        for line in stream:
+            lines.put(line)
+        lines.put(None)
+    threading.Thread(target=read, daemon=True).start()
+    return lines
 
 
 def _say(kind: str, text: str) -> None:

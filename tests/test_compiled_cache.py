@@ -303,6 +303,54 @@ def test_a_plugin_that_crashes_its_warm_up_fails_alone(tmp_path, fresh_run):
     assert entries <= set(cache.rglob("*.nbc"))  # nothing cleared
 
 
+SPINNING_SHIFTER = """
+import numpy as np
+from numba import njit
+from shiftbench import Shifter, hookimpl
+
+@njit
+def spin(x):
+    while x[0] >= 0.0:  # never false: held in compiled code, where no alarm reaches
+        x[0] += 1.0
+    return x[0]
+
+class Spinner(Shifter):
+    name = "spinner"
+    description = "loops for ever in compiled code when it shifts"
+
+    def shift(self, state, ctx):
+        spin(np.zeros(1))
+
+@hookimpl
+def shiftbench_register_shifters():
+    return [Spinner]
+"""
+
+
+def test_a_plugin_held_in_compiled_code_in_its_warm_up_is_bounded_by_the_timeout(tmp_path,
+                                                                                 fresh_run):
+    """--timeout bounds the warm-up even where the child's alarm cannot reach (a compiled
+    loop): the child is ended, that plugin's run fails with the reason, the other runs, the
+    cache is kept."""
+    cache = tmp_path / "cache"
+    shutil.copytree(fresh_run.attrs["cache"], cache)
+    plugins = tmp_path / "plugins"
+    plugins.mkdir()
+    (plugins / "spinning.py").write_text(SPINNING_SHIFTER)
+    begun = time.monotonic()
+    out = python(["-m", "shiftbench", "run", "oscillating_droplet", "--dx", "0.1", "--t-end",
+                  "0.3", "--shifter", "spinner", "--shifter", "no_shifting", "--threads", "1",
+                  "--quiet", "--timeout", "4", "--plugins-dir", str(plugins), "--output",
+                  str(tmp_path / "out")], cache, timeout=120)
+    assert time.monotonic() - begun < 90
+    assert "Traceback" not in out.stderr and "cleared the cache" not in out.stderr, out.stderr
+    summary = pd.read_parquet(tmp_path / "out" / "summary.parquet").set_index("shifter")
+    assert summary.loc["no_shifting", "status"] == "completed"
+    reason = summary.loc["spinner", "reason"]
+    assert summary.loc["spinner", "status"] == "failed", reason
+    assert "did not finish within the time limit of 4 s" in reason and "spinning.py" in reason
+
+
 def test_cache_clear_removes_numbas_files_only(tmp_path, fresh_run):
     """`cache clear` deletes numba's index and data files and the check record, never a
     file or folder of someone else's (a thesis beside the cache, a folder inside it)."""
