@@ -192,19 +192,19 @@ def run_serial(registry, specs: list[RunSpec], threads: int, out: Path, quiet: b
     for k, spec in enumerate(specs):
         if spec.run_id() in done_ids:
             if not quiet:
-                print(f"[{k + 1}/{len(specs)}] {spec.run_id()}: already "
+                print(f"[{k + 1}/{len(specs)}] {spec.title()}: already "
                       "complete, kept")
             continue
         if config_key(spec) in crashed:  # it would crash this process too
             results.append_run(out, [], failed_summary(registry, spec, crashed[config_key(spec)]))
             done += 1
             if not quiet:
-                print(f"[{k + 1}/{len(specs)}] {spec.case}.{spec.shifter}: failed: "
+                print(f"[{k + 1}/{len(specs)}] {spec.title()}: failed: "
                       f"{crashed[config_key(spec)]}", flush=True)
             continue
 
         def report(text, k=k, spec=spec):
-            line = f"[{k + 1}/{len(specs)}] {spec.case}.{spec.shifter}: {text}"
+            line = f"[{k + 1}/{len(specs)}] {spec.title()}: {text}"
             if progress:
                 from tqdm import tqdm
                 tqdm.write(line, file=sys.stderr)

@@ -1110,7 +1110,9 @@ def _scorecard(reports: list[CaseReport], out: Path) -> bool:
 def run_line(cls: type[Case] | None, rows: list[dict], summary: dict) -> str:
     """What ``shiftbench run`` prints after a run: status, size, cost, and the case's summary
     readings at the instants its accuracy table reads."""
-    head = (f"{summary['run_id']}: {summary['status']}, {summary['n_particles']} particles, "
+    title = (f"{summary['case']} {summary.get('label', summary['shifter'])} dx "
+             f"{summary['dx']:g} r{summary['repeat']}")
+    head = (f"{title}: {summary['status']}, {summary['n_particles']} particles, "
             f"{summary['n_steps']} steps, wall {summary['wall_s']:.2f} s (compile "
             f"{summary['compile_s']:.1f} s)")
     if not rows:

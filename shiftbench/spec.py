@@ -68,6 +68,12 @@ class RunSpec:
                          sort_keys=True, default=str)
         return hashlib.sha1(key.encode()).hexdigest()[:8]
 
+    def title(self) -> str:
+        """How progress lines name the run: case, method label, dx and repetition (the run id's
+        hash says nothing to a reader)."""
+        dx = "" if self.resolved_dx is None else f" dx {self.resolved_dx:g}"
+        return f"{self.case} {variant_label(self.shifter, self.shifter_params)}{dx} r{self.repeat}"
+
     def run_id(self, dx: float | None = None) -> str:
         """The run's identity; ``dx`` defaults to the resolved spacing."""
         dx = self.resolved_dx if dx is None else dx
