@@ -30,6 +30,14 @@ DIAGNOSTICS = (
            group="particle disorder"),
     Metric("free_surface_fraction", "-", "share of particles detected as free surface",
            relative=True, lower_is_better=None),
+    Metric("mass_change", "-", "fluid mass over the start's, minus 1 (an inflow changes it)",
+           group="conservation", relative=True),
+    Metric("volume_change", "-", "fluid volume sum m / rho over the start's, minus 1",
+           group="conservation", relative=True),
+    Metric("momentum_x", "-", "fluid x momentum sum m u over M U_ref (walls and body forces "
+           "change it)", group="conservation", lower_is_better=None),
+    Metric("momentum_y", "-", "fluid y momentum sum m v over M U_ref", group="conservation",
+           lower_is_better=None),
 )
 #: the fields of every particle snapshot (a case's snapshot_fields may add others)
 SNAPSHOT_FIELDS = ("x", "y", "speed", "u", "v", "p", "shift_x", "shift_y", "free_surface",

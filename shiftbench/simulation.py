@@ -136,6 +136,7 @@ class Simulation:
         self.shift_phases: dict[str, float] = {}  # ShiftContext timers summed over the run
         self.neighbors_2h: list[float] = []       # mean neighbours within 2h, at each sample
         self._before = np.empty_like(self.state.data)  # the state before each shift call
+        self._mass0, self._volume0 = self._totals()       # what conservation is measured against
 
     def context(self, dt: float) -> ShiftContext:
         """What a shifter sees at the current state: the solver's neighbour list and the
@@ -232,6 +233,22 @@ class Simulation:
         return MeasureContext(self.eos, {} if walls is None else
                               self.solver.body_forces(self.state))
 
+    def _totals(self) -> tuple[float, float]:
+        """(mass [kg/m], volume sum m / rho [m^2]) of the fluid particles."""
+        mass = self.state.mass
+        return float(mass.sum()), float((mass / self.state.data[4]).sum())
+
+    def conservation(self) -> dict[str, float]:
+        """Mass, volume and linear momentum of the fluid against the start (every case): what a
+        shift that the equations do not know of costs. Momentum is over M U_ref, the case's
+        reference velocity; walls and body forces change it, the shift alone should not."""
+        mass, volume = self._totals()
+        momentum = self.state.data[2:4] @ self.state.mass
+        scale = mass * self.case.U if self.case.U else mass
+        return {"mass_change": mass / self._mass0 - 1.0,
+                "volume_change": volume / self._volume0 - 1.0,
+                "momentum_x": float(momentum[0]) / scale, "momentum_y": float(momentum[1]) / scale}
+
     def diagnostics(self) -> dict[str, float]:
         """Shifter and distribution diagnostics at the current step (a table row's part)."""
         state, h = self.state, self.case.h
@@ -253,6 +270,7 @@ class Simulation:
             "linf_h_gradc_interior": _max(hg[deep]),
             "mean_h_gradc_interior": float(hg[deep].mean()) if deep.any() else float("nan"),
             "free_surface_fraction": float(surface.free_surface.mean()),
+            **self.conservation(),
             "shift_iterations": res.iterations if res else 0,
             "system_size": res.system_size if res else 0,
             "residual": res.residual if res else 0.0,

@@ -253,3 +253,23 @@ def test_transport_correction_pushes_towards_the_lattice(registry):
                      "--param", "solver.transport=adami")
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1, bad.stderr
     assert "needs a case periodic in x and y" in bad.stderr
+
+
+def test_every_run_measures_what_it_conserves(registry):
+    """The runner's conservation columns on the periodic vortex with the conservative pressure
+    force (sum): mass exact, linear momentum at round-off with and without shifting (the
+    pair forces are antisymmetric, a shift moves positions only); the volume sum m / rho
+    follows the density, and a state given a uniform push shows it as momentum."""
+    for shifter in ("no_shifting", "delta_plus"):
+        sim = Simulation(*build_components(registry, RunSpec(
+            "taylor_green", shifter, case_params={"dx": 0.05, "t_end": 0.1},
+            solver_params={"pressure_force": "sum"})))
+        sim.advance_to(0.1)
+        c = sim.conservation()
+        assert c["mass_change"] == 0.0
+        assert abs(c["momentum_x"]) < 1e-12 and abs(c["momentum_y"]) < 1e-12, c
+        m, rho = sim.state.mass, sim.state.data[4]
+        assert c["volume_change"] == pytest.approx((m / rho).sum() / sim._volume0 - 1.0)
+        assert c["volume_change"] != 0.0
+    sim.state.data[2] += 0.5 * sim.case.U
+    assert sim.conservation()["momentum_x"] == pytest.approx(0.5, rel=1e-9)
