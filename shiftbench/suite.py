@@ -46,6 +46,8 @@ SCHEMA = {
         "profiles": {"type": "object", "additionalProperties": {
             "type": "object", "additionalProperties": False,
             "properties": {"case": {"type": "object"},
+                           "params": {"type": "object",
+                                      "additionalProperties": {"type": "object"}},
                            "shifters": {"type": "array", "items": {"type": "string"},
                                         "minItems": 1}, **_SETTINGS}}},
         "params": {"type": "object", "additionalProperties": {"type": "object"}},
@@ -153,18 +155,20 @@ def plan(suite: dict, registry, profile: str | None = None, shifters: list[str] 
     settings = {k: suite[k] for k in ("solver", "repeat", "threads", "sample_dt", "baseline",
                                       "timeout", "jobs", "executor") if k in suite}
     case_params: dict = {}
+    params = {k: dict(v) for k, v in suite.get("params", {}).items()}
     if profile is not None:
         if profile not in profiles:
             raise ParameterError(f"suite '{suite.get('name', '?')}' has no profile '{profile}' "
                                  f"(known: {', '.join(profiles) or 'none'})")
         prof = dict(profiles[profile])
         case_params.update(prof.pop("case", {}))
+        for component, values in prof.pop("params", {}).items():  # over the suite's [params]
+            params.setdefault(component, {}).update(values)
         if "shifters" in prof:  # a profile may judge other methods (e.g. only a paper's)
             suite = {**suite, "shifters": prof.pop("shifters")}
         settings.update(prof)
     if repeat is not None:
         settings["repeat"] = repeat
-    params = {k: dict(v) for k, v in suite.get("params", {}).items()}
     case_params = {**params.pop("case", {}), **case_params}
     solver_params = params.pop("solver", {})
     listed = every_shifter(suite, registry)

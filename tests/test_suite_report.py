@@ -325,3 +325,28 @@ def test_the_droplets_claims_table_follows_the_measured_values():
     acc = pd.DataFrame([{"label": "lniips", "dx": 0.05, "status": "completed"}])
     alone, _ = claims.ledger(acc, pd.DataFrame({"label": [], "dx": [], "repeat": [], "t": []}))
     assert set(alone["verdict"]) == {"not measured"}
+    # a sensitivity profile's only variant of the method stands for it
+    acc = pd.DataFrame([{"label": "lniips[surface_detector=lambda]", "shifter": "lniips",
+                         "dx": 0.02, "status": "completed", "axis_error_a@15.687": 0.022}])
+    variant, _ = claims.ledger(acc, pd.DataFrame({"label": [], "dx": [], "repeat": [], "t": []}))
+    assert variant.attrs["implicit"] == "lniips[surface_detector=lambda]"
+    assert variant["verdict"].iloc[0] == "reproduced"
+
+
+def test_a_profile_sets_its_own_parameters_over_the_suites():
+    """A profile's `params` override the suite's [params] for that profile only: the
+    droplet's sensitivity suite changes one choice per profile and nothing else."""
+    from shiftbench.registry import load
+    registry = load()
+    spec = suite.load("sensitivity", registry)
+    base, _ = suite.plan(spec, registry, profile="base")
+    half, _ = suite.plan(spec, registry, profile="delta_half")
+    taylor, _ = suite.plan(spec, registry, profile="taylor")
+    assert {s.shifter for s in base} == {"no_shifting", "delta_plus", "lniips"}
+    assert all(s.solver_params.get("delta") == 0.05 for s in half)
+    assert all("delta" not in s.solver_params for s in base)
+    by = {s.shifter: s.shifter_params for s in taylor}
+    assert by["lniips"]["taylor_correction"] is True and by["delta_plus"]["taylor_correction"] is True
+    assert all(s.shifter_params == {} for s in base)
+    for name in spec["profiles"]:  # every profile plans: names and values are valid
+        suite.plan(spec, registry, profile=name)

@@ -23,6 +23,14 @@ PAPER_DX = 0.01
 IMPLICIT, EXPLICIT, NONE = "lniips", "delta_plus", "no_shifting"
 
 
+def _label(acc: pd.DataFrame, shifter: str) -> str:
+    """The label a claim reads for a method: the method at its defaults, else its only variant
+    in the table (a sensitivity profile sets a parameter of it), else the name (no rows)."""
+    labels = list(dict.fromkeys(acc.loc[acc["shifter"] == shifter, "label"])) \
+        if "shifter" in acc else []
+    return shifter if shifter in labels or len(labels) != 1 else labels[0]
+
+
 def _value(acc: pd.DataFrame, label: str, key: str) -> float:
     rows = acc[(acc["label"] == label) & (acc["status"] == "completed")]
     if rows.empty or key not in rows:
@@ -35,11 +43,11 @@ def _value(acc: pd.DataFrame, label: str, key: str) -> float:
 STARTUP = 1.0
 
 
-def _system_share(ts: pd.DataFrame, dx: float) -> tuple[float, float, float]:
+def _system_share(ts: pd.DataFrame, dx: float, label: str) -> tuple[float, float, float]:
     """(mean, largest, largest after STARTUP) share of the particles in the linear system over
     the steps of the implicit method's first repetition at dx (NaN without the columns)."""
     cols = ("shift_system_fraction_mean", "shift_system_fraction_max")
-    run = ts[(ts["label"] == IMPLICIT) & (ts["dx"] == dx)]
+    run = ts[(ts["label"] == label) & (ts["dx"] == dx)]
     if run.empty or not all(c in run for c in cols):
         return math.nan, math.nan, math.nan
     run = run[run["repeat"] == run["repeat"].min()].sort_values("t").iloc[1:]
@@ -59,22 +67,24 @@ def _verdict(ours: float, paper: float, tolerance: float | None, *, below: bool 
 def ledger(acc: pd.DataFrame, ts: pd.DataFrame) -> tuple[pd.DataFrame, float | None]:
     """The claims table from the accuracy table ``acc`` and the time series ``ts`` of one
     report part, and the dx it was measured at (None: no run of the implicit method)."""
-    done = acc[(acc["label"] == IMPLICIT) & (acc["status"] == "completed")]
+    implicit = _label(acc, IMPLICIT)
+    done = acc[(acc["label"] == implicit) & (acc["status"] == "completed")]
     if done.empty:
         return pd.DataFrame(), None
     dx = PAPER_DX if (done["dx"] == PAPER_DX).any() else float(done["dx"].min())
     acc = acc[acc["dx"] == dx]
+    explicit = _label(acc, EXPLICIT)
     axis, cost, diss = TOLERANCE["axis"], TOLERANCE["cost"], TOLERANCE["dissipation"]
-    e_implicit = _value(acc, IMPLICIT, "mechanical_energy_error@20")
-    e_explicit = _value(acc, EXPLICIT, "mechanical_energy_error@20")
-    r_implicit = _value(acc, IMPLICIT, "relative_cpu")
-    r_explicit = _value(acc, EXPLICIT, "relative_cpu")
-    mean_share, max_share, later_share = _system_share(ts, dx)
+    e_implicit = _value(acc, implicit, "mechanical_energy_error@20")
+    e_explicit = _value(acc, explicit, "mechanical_energy_error@20")
+    r_implicit = _value(acc, implicit, "relative_cpu")
+    r_explicit = _value(acc, explicit, "relative_cpu")
+    mean_share, max_share, later_share = _system_share(ts, dx, implicit)
     rows = [  # (claim, the paper's value, ours, relative tolerance; None: "below it")
         ("semi-major axis error at tU/R = 15.687 (L-NIIPS)", 0.022,
-         _value(acc, IMPLICIT, "axis_error_a@15.687"), axis),
+         _value(acc, implicit, "axis_error_a@15.687"), axis),
         ("semi-minor axis error at tU/R = 15.687 (L-NIIPS)", 0.024,
-         _value(acc, IMPLICIT, "axis_error_b@15.687"), axis),
+         _value(acc, implicit, "axis_error_b@15.687"), axis),
         ("43 % less dissipation than Explicit at tU/R = 20: 1 - |E_L| / |E_X|", 0.43,
          1.0 - abs(e_implicit) / abs(e_explicit), diss),
         ("43 % more dissipation than Explicit at tU/R = 20: |E_L| / |E_X| - 1", 0.43,
@@ -92,14 +102,15 @@ def ledger(acc: pd.DataFrame, ts: pd.DataFrame) -> tuple[pd.DataFrame, float | N
         "reproduced when": "below it" if tol is None else f"within {tol:.0%} of it",
         "verdict": _verdict(ours, paper, tol, below=tol is None)}
         for claim, paper, ours, tol in rows])
-    table.attrs.update(mean_share=mean_share, later_share=later_share)
+    table.attrs.update(mean_share=mean_share, later_share=later_share, implicit=implicit,
+                       explicit=explicit)
     return table, dx
 
 
-def _implicit_choices(sm: pd.DataFrame, dx: float) -> str:
+def _implicit_choices(sm: pd.DataFrame, dx: float, label: str) -> str:
     """The loop and surface choices the implicit method's run recorded (its ``params``)."""
     import json
-    rows = sm[(sm["label"] == IMPLICIT) & (sm["dx"] == dx)]
+    rows = sm[(sm["label"] == label) & (sm["dx"] == dx)]
     try:
         params = json.loads(rows["params"].iloc[0])["shifter"]
     except (IndexError, KeyError, TypeError, ValueError):
@@ -117,14 +128,15 @@ def write(report) -> list[str]:
     table, dx = ledger(report.accuracy, report.ts)
     if dx is None:
         return []
-    rms = {m: _value(report.accuracy[report.accuracy["dx"] == dx], IMPLICIT, f"{m}_rms@20")
+    implicit = table.attrs["implicit"]
+    rms = {m: _value(report.accuracy[report.accuracy["dx"] == dx], implicit, f"{m}_rms@20")
            for m in ("axis_error_a", "axis_error_b")}
     setup = ("the paper's resolution" if dx == PAPER_DX else
              f"dx = {dx:g} m, not the paper's {PAPER_DX:g} m: read the verdicts with that in mind")
     reproduced = int((table["verdict"] == "reproduced").sum())
-    ran = _implicit_choices(report.sm, dx)
+    ran = _implicit_choices(report.sm, dx, implicit)
     text = (f"Measured at dx = {dx:g} m ({setup}) with every method at the defaults of its "
-            f"run (L-NIIPS: {ran}): "
+            f"run (L-NIIPS as {implicit}: {ran}; Explicit as {table.attrs['explicit']}): "
             f"{reproduced} of {len(table)} claims reproduced. Values are fractions (0.022 = "
             "2.2 %), relative CPU times ratios; a tolerance is relative to the paper's value. "
             "The two dissipation rows are the two readings of \"enhances the dissipation by "
