@@ -44,8 +44,9 @@ def _parser() -> argparse.ArgumentParser:
     def add(name, **kw):
         return sub.add_parser(name, parents=[common], **kw)
 
-    ls = add("list", help="list registered shifters, cases and solvers")
-    ls.add_argument("kind", nargs="?", choices=sorted(KINDS), help="only this kind")
+    ls = add("list", help="list registered shifters, cases and solvers, or the suites")
+    ls.add_argument("kind", nargs="?", choices=[*sorted(KINDS), "suites"],
+                    help="only this kind; suites: each suite's runs and time per profile")
     ls.add_argument("-v", "--verbose", action="store_true", help="show parameters")
 
     run = add("run", help="run a case with one or more shifters")
@@ -160,7 +161,34 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def _duration(seconds: float) -> str:
+    if seconds < 90:
+        return f"{seconds:.0f} s"
+    return f"{seconds / 60:.0f} min" if seconds < 5400 else f"{seconds / 3600:.1f} h"
+
+
+def _list_suites(registry) -> int:
+    from shiftbench import suite
+    print("suites (runs per profile; time: at least, at no-shifting's "
+          f"{suite.PARTICLE_STEPS_PER_S / 1e6:g} M particle-steps/s on 2 cores, the first "
+          "compile aside; shifting adds 5-120 %, more for the implicit methods on walls):")
+    for row in suite.overview(registry):
+        print(f"  {row['name']}  [{row['case']}]  {row['description']}")
+        for profile, p in row["profiles"].items():
+            label = (profile or "(no profile)") + (" (default)" if profile is not None
+                                                   and profile == row["default_profile"] else "")
+            if "error" in p:
+                print(f"      {label}: cannot be planned here: {p['error']}")
+            else:
+                seconds = p["particle_steps"] / suite.PARTICLE_STEPS_PER_S
+                print(f"      {label}: {p['runs']} run(s), {p['particle_steps']:.2g} "
+                      f"particle-steps, >= {_duration(seconds)}")
+    return 0
+
+
 def _cmd_list(args, registry) -> int:
+    if args.kind == "suites":
+        return _list_suites(registry)
     if args.verbose:
         from shiftbench import API_VERSION
         print(f"shiftbench {__version__}, plugin API {API_VERSION}")

@@ -90,6 +90,39 @@ def suite_files(registry) -> dict[str, Path]:
     return dict(sorted(found.items()))
 
 
+#: particle-steps per second of a no-shifting run on this kind of machine (the droplet at
+#: dx = 0.01, 2 threads: 31,428 particles x 400 steps in 13.1-13.9 s, suite cost, 2026-12-22);
+#: what an estimate of a suite's time divides by: shifting only adds to it
+PARTICLE_STEPS_PER_S = 0.9e6
+
+
+def overview(registry) -> list[dict]:
+    """Every suite a registered case ships: its name, case, description and, per profile
+    (None: the suite without one), the number of runs and the particle-steps they make, at
+    the solver's planned time step (nothing is built). A profile that cannot be planned here
+    (a method not installed) gives its reason instead."""
+    from shiftbench.limits import estimated_steps
+    rows = []
+    for name in suite_files(registry):
+        spec = load(name, registry)
+        profiles = {}
+        for profile in list(spec.get("profiles", {})) or [None]:
+            try:
+                specs, _ = plan(spec, registry, profile=profile)
+                work = 0.0
+                for run in specs:
+                    case = registry.get("cases", run.case)(**run.case_params)
+                    solver = registry.get("solvers", run.solver)(**run.solver_params)
+                    work += (case.estimated_particles() or 0) * estimated_steps(case, solver)
+                profiles[profile] = {"runs": len(specs), "particle_steps": work}
+            except ParameterError as exc:
+                profiles[profile] = {"error": str(exc)}
+        rows.append({"name": name, "case": spec["case"],
+                     "description": spec.get("description", ""),
+                     "default_profile": spec.get("default_profile"), "profiles": profiles})
+    return rows
+
+
 def builtin_names(registry) -> list[str]:
     return [*suite_files(registry), ALL]
 

@@ -350,3 +350,23 @@ def test_a_profile_sets_its_own_parameters_over_the_suites():
     assert all(s.shifter_params == {} for s in base)
     for name in spec["profiles"]:  # every profile plans: names and values are valid
         suite.plan(spec, registry, profile=name)
+
+
+def test_list_suites_gives_each_profiles_runs_and_a_time():
+    """`shiftbench list suites`: every suite file of every case, per profile its run count
+    (what plan gives) and a time from the particle-steps; a longer profile is longer."""
+    from shiftbench.registry import load
+    registry = load()
+    rows = {r["name"]: r for r in suite.overview(registry)}
+    assert set(rows) == set(suite.suite_files(registry))
+    table2 = suite.load("table2", registry)
+    for profile in ("quick", "paper"):
+        specs, _ = suite.plan(table2, registry, profile=profile)
+        assert rows["table2"]["profiles"][profile]["runs"] == len(specs)
+    paper, quick = (rows["table2"]["profiles"][p]["particle_steps"] for p in ("paper", "quick"))
+    assert paper > 50 * quick  # dx 0.01 against 0.05: 25x the particles, 5x the steps
+    out = subprocess.run([sys.executable, "-m", "shiftbench", "list", "suites"],
+                         capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert f"quick (default): {rows['table2']['profiles']['quick']['runs']} run(s)" in out.stdout
+    assert all(f"  {name}  [" in out.stdout for name in rows)
