@@ -72,7 +72,8 @@ EMBED_LIMIT = 3_500_000
 
 def write(out: Path, title: str, sections: list[tuple], embed: bool | None = True) -> Path:
     """``out``/index.html from the report's files. ``sections``: (case, description, its
-    folder, its figure names[, its own tables as (file stem, title)]) in report order; the scorecard (``out``/scorecard.md) and the
+    folder, its figure names[, its own tables as (file stem, title)]) in report order; the
+    scorecard (``out``/scorecard.md) and the
     index's header (``out``/index.md up to its first case) come first. ``embed``: the
     figures inside the page (one file to send); False links the PNG files beside it (a page
     that stays small, e.g. for reports kept in a repository); None embeds them when they
@@ -100,7 +101,8 @@ def write(out: Path, title: str, sections: list[tuple], embed: bool | None = Tru
         for name, heading in (("accuracy", "Accuracy"), *(own[0] if own else ()),
                               ("relative_cpu", "Relative CPU time"), ("scaling", "Scaling")):
             if (folder / f"{name}.md").exists():
-                parts.append(f"<h3>{html.escape(heading)}</h3>" + _body(folder / f"{name}.md", prefix)
+                parts.append(f"<h3>{html.escape(heading)}</h3>"
+                             + _body(folder / f"{name}.md", prefix)
                              + f'<p><a href="{prefix}{name}.md">{name}.md</a> · '
                                f'<a href="{prefix}{name}.csv">{name}.csv</a></p>')
         if figures:

@@ -245,11 +245,11 @@ class CaseReport:
         Markdown and the table), shown in the case's part of index.md and index.html; returns
         the name. ``text`` is the case's own prose: escape values it did not write (md.text)."""
         if not re.fullmatch(r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}", name) or name in _OWN_TABLES:
-            raise ValueError(f"report table name {name!r}: a plain file name (letters, digits, _ . -) "
-                             f"other than {', '.join(sorted(_OWN_TABLES))}")
+            raise ValueError(f"report table name {name!r}: a plain file name (letters, digits, "
+                             f"_ . -) other than {', '.join(sorted(_OWN_TABLES))}")
         frame.to_csv(self.out / f"{name}.csv", index=False)
-        (self.out / f"{name}.md").write_text(f"# {md.text(title)}\n\n" + (f"{text}\n\n" if text else "")
-                                             + _markdown(frame, "nothing to show"))
+        head = f"# {md.text(title)}\n\n" + (f"{text}\n\n" if text else "")
+        (self.out / f"{name}.md").write_text(head + _markdown(frame, "nothing to show"))
         self.tables.append((name, title))
         return name
 

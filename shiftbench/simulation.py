@@ -45,11 +45,11 @@ def describe_non_finite(data: np.ndarray) -> str:
     many particles, and the first of them with its other values, for a divergence's reason
     (on the failure path only: numpy is fine here)."""
     bad = ~np.isfinite(data)
-    rows = [_DATA_ROWS[r] if r < len(_DATA_ROWS) else f"row {r}" for r in np.flatnonzero(bad.any(axis=1))]
+    names = [_DATA_ROWS[r] if r < len(_DATA_ROWS) else f"row {r}" for r in range(data.shape[0])]
+    rows = [names[r] for r in np.flatnonzero(bad.any(axis=1))]
     particles = np.flatnonzero(bad.any(axis=0))
     first = int(particles[0])
-    values = ", ".join(f"{_DATA_ROWS[r] if r < len(_DATA_ROWS) else r} = {data[r, first]:.4g}"
-                       for r in range(data.shape[0]))
+    values = ", ".join(f"{names[r]} = {data[r, first]:.4g}" for r in range(data.shape[0]))
     return (f"{'/'.join(rows)} non-finite for {particles.size} of {data.shape[1]} particle(s); "
             f"the first, particle {first}: {values}")
 
