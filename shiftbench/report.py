@@ -590,15 +590,15 @@ def _mark_instants(ax, instants) -> None:
             ax.axvline(t, color="0.4", lw=0.8, ls=":")
 
 
-def _short(doc: str, limit: int = 48) -> str:
-    """The start of a metric's doc, for an axis label."""
-    text = doc.split(";")[0].split(" (")[0].strip()
-    return text if len(text) <= limit else text[:limit - 1].rstrip() + "…"
-
-
-def _axis_label(m: Metric) -> str:
+def _axis_label(m: Metric, width: int = 40) -> str:
+    """A metric's axis label: the first clause of its doc without a closing remark in
+    brackets (else its name) and the unit, wrapped onto lines of ``width`` characters rather
+    than cut."""
+    import textwrap
     unit = "%" if m.relative else m.unit
-    return f"{_short(m.doc) or m.name}" + (f" [{unit}]" if unit not in ("-", "") else "")
+    text = re.sub(r"\s*\([^()]*\)$", "", m.doc.split(";")[0].strip()) or m.name
+    return "\n".join(textwrap.wrap(text + (f" [{unit}]" if unit not in ("-", "") else ""),
+                                    width, break_long_words=False))
 
 
 def _running_mean(values: np.ndarray, window: int) -> np.ndarray:

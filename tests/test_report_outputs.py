@@ -200,3 +200,17 @@ def test_a_page_embeds_its_figures_only_while_they_stay_small(two_cases, tmp_pat
         assert len(page.images) == len(pngs)
         assert all(src.startswith("data:image/png;base64,") == embedded for src in page.images)
     assert 'loading="lazy"' in (folder / "index.html").read_text()
+
+
+def test_axis_labels_are_wrapped_never_cut():
+    """A metric's axis label keeps its whole first clause (brackets inside it too), drops
+    only a closing remark in brackets, and wraps instead of cutting."""
+    from shiftbench.api import Metric
+    from shiftbench.report import _axis_label
+    area = Metric("area_error", "-", "a_sph b_sph / (a b)_exact - 1 (inflation of the body)",
+                  relative=True)
+    assert _axis_label(area) == "a_sph b_sph / (a b)_exact - 1 [%]"
+    long = Metric("linf", "-", "max h|grad C| over the non-free-surface particles; the NIIPS set")
+    label = _axis_label(long)
+    assert label.replace("\n", " ") == "max h|grad C| over the non-free-surface particles"
+    assert all(len(line) <= 40 for line in label.splitlines()) and "…" not in label
