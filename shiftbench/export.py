@@ -3,10 +3,11 @@
 
 Every field of a snapshot becomes a point field (velocity as a 3-vector when u and v are
 there, the shift likewise; masks as 0/1 integers); wall particles, when the snapshot has
-them, go to a ``.vtu`` of their own (``<run>_walls_t<time>.vtu``) in the same series.
+them, go to a ``.vtu`` of their own (``<series>_walls_t<time>.vtu``) in the same series.
 """
 from __future__ import annotations
 
+import re
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -47,6 +48,21 @@ def _fields(snap: dict) -> dict[str, np.ndarray]:
     return out
 
 
+def series_names(summary) -> dict[str, str]:
+    """The file stem of each run's series: case, method label, dx and repetition, as a reader
+    names the run (``oscillating_droplet.lniips_free_surface=band.dx0.01.r0``); the run id
+    where two runs would share a name or a table lacks the columns."""
+    if summary is None or not {"case", "label", "dx", "repeat"} <= set(summary.columns):
+        return {}
+    names = {}
+    for row in summary.itertuples():
+        label = re.sub(r"[^\w.=,+-]+", "_", str(row.label)).strip("_")
+        names[row.run_id] = re.sub(r"\.{2,}", ".",
+                                   f"{row.case}.{label}.dx{row.dx:g}.r{row.repeat}")
+    taken = list(names.values())
+    return {run: (name if taken.count(name) == 1 else run) for run, name in names.items()}
+
+
 def export_vtk(results_dir: Path, out: Path | None = None, note=None) -> list[Path]:
     """Write every snapshot of ``results_dir`` as VTU files and a PVD series per run into
     ``out`` (default results_dir/vtk); returns the .pvd files. Only the attempt the summary
@@ -59,6 +75,7 @@ def export_vtk(results_dir: Path, out: Path | None = None, note=None) -> list[Pa
     # the attempt each run's summary row names: a snapshot of another attempt is not its
     attempts = ({} if summary is None or "attempt" not in summary.columns
                 else dict(zip(summary["run_id"], summary["attempt"])))
+    stems = series_names(summary)
     for npz in sorted(folder.glob("*.npz")) if folder.exists() else []:
         run_id = npz.stem
         if summary is not None and run_id not in attempts:
@@ -78,15 +95,15 @@ def export_vtk(results_dir: Path, out: Path | None = None, note=None) -> list[Pa
                                          attempt if isinstance(attempt, str) else None)
             if not snap or "x" not in snap:
                 continue
-            name = f"{run_id}_t{t:g}.vtu"
+            name = f"{stems.get(run_id, run_id)}_t{t:g}.vtu"
             _write(out / name, _points(snap["x"], snap["y"]), _fields(snap))
             ET.SubElement(coll, "DataSet", timestep=f"{t:g}", part="0", file=name)
             if all(k in snap for k in _WALLS):
-                walls = f"{run_id}_walls_t{t:g}.vtu"
+                walls = f"{stems.get(run_id, run_id)}_walls_t{t:g}.vtu"
                 _write(out / walls, _points(snap["wall_x"], snap["wall_y"]), {})
                 ET.SubElement(coll, "DataSet", timestep=f"{t:g}", part="1", file=walls)
         if len(coll):
-            pvd = out / f"{run_id}.pvd"
+            pvd = out / f"{stems.get(run_id, run_id)}.pvd"
             results.write_atomic(pvd, lambda tmp: ET.ElementTree(root).write(
                 tmp, xml_declaration=True, encoding="utf-8"))
             series.append(pvd)

@@ -143,9 +143,13 @@ def test_snapshots_as_vtk_files(two_cases):
     import meshio
     out = shiftbench("export", str(two_cases), "--vtk")
     assert out.returncode == 0 and "4 VTK time series" in out.stdout, out.stdout + out.stderr
+    from shiftbench.export import series_names
     sm = pd.read_parquet(two_cases / "summary.parquet")
+    stems = series_names(sm)
     for _, run in sm.iterrows():
-        pvd = ET.parse(two_cases / "vtk" / f"{run['run_id']}.pvd").getroot()
+        stem = stems[run["run_id"]]  # named as a reader names the run, never by a hash
+        assert stem == f"{run['case']}.{run['label']}.dx{run['dx']:g}.r{run['repeat']}"
+        pvd = ET.parse(two_cases / "vtk" / f"{stem}.pvd").getroot()
         sets = pvd.findall("./Collection/DataSet")
         fluid = [s for s in sets if s.get("part") == "0"]
         assert [float(s.get("timestep")) for s in fluid] == [pytest.approx(run["t_end"])]

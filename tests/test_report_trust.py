@@ -167,8 +167,11 @@ def test_links_planted_in_the_output_folders_are_not_written_through(hostile, tm
     shutil.copytree(out, received, ignore=shutil.ignore_patterns("report", "vtk"))
     victim = tmp_path / "victim.txt"
     victim.write_text("mine")
+    from shiftbench.export import series_names
+    run = next((out / "snapshots").glob("*.npz")).stem
+    stem = series_names(pd.read_parquet(out / "summary.parquet"))[run]
     for folder, name in (("report", "index.md"), ("report", "accuracy.csv"),
-                         ("vtk", next((out / "snapshots").glob("*.npz")).stem + ".pvd")):
+                         ("vtk", stem + ".pvd")):
         (received / folder).mkdir(exist_ok=True)
         (received / folder / name).symlink_to(victim)
     assert shiftbench("report", str(received)).returncode == 0
