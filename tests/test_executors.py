@@ -44,8 +44,8 @@ def test_a_cell_is_every_method_of_one_parameter_set_and_repetition(registry):
     every = suite.every_shifter({"case": "oscillating_droplet", "shifters": ["*"]}, registry)
     assert set(every) == set(registry.names("shifters"))  # the open drop takes every method
     for cell in cells:
-        # every registered method, and two lniips variants
-        assert [s.shifter for s in cell] == every + ["lniips", "lniips"]
+        # every registered method, and three lniips variants
+        assert [s.shifter for s in cell] == every + ["lniips", "lniips", "lniips"]
         assert len({(s.repeat, s.case_params["dx"]) for s in cell}) == 1
     assert [c[0].repeat for c in cells] == [0, 1]
 

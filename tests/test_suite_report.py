@@ -35,9 +35,9 @@ def test_builtin_table2_suite_plans_interleaved_runs(registry):
     spec = suite.load("table2", registry)
     runs, settings = suite.plan(spec, registry, "paper")
     assert settings["repeat"] == 3 and runs[0].case_params == {"dx": 0.01, "t_end": 20.0}
-    assert [r.shifter for r in runs[:6]] == ["no_shifting", "delta_plus", "niips", "lniips",
-                                             "lniips", "lniips"]  # the paper's and two variants
-    assert [r.repeat for r in runs] == [0] * 6 + [1] * 6 + [2] * 6
+    assert [r.shifter for r in runs[:7]] == ["no_shifting", "delta_plus", "niips", "lniips",
+                                             "lniips", "lniips", "lniips"]  # and 3 variants
+    assert [r.repeat for r in runs] == [0] * 7 + [1] * 7 + [2] * 7
     quick, settings = suite.plan(spec, registry, "quick")
     assert quick[0].case_params["dx"] == 0.05 and settings["repeat"] == 2
 
