@@ -217,7 +217,7 @@ def test_progress_lines_outside_a_terminal(tmp_path):
     out = shiftbench("run", "oscillating_droplet", "--shifter", "no_shifting", "--dx", "0.05",
                      "--t-end", "3", "--threads", "1", "--output", str(tmp_path))
     assert out.returncode == 0, out.stderr
-    assert "[1/1] oscillating_droplet no_shifting dx 0.1 r0: 1264 particles, about 600 steps (dt = 0.005 s)" in out.stderr
+    assert "[1/1] oscillating_droplet no_shifting dx 0.05 r0: 1264 particles, about 600 steps (dt = 0.005 s)" in out.stderr
 
 
 def test_pytest_plugin_does_not_import_numba():
