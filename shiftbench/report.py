@@ -292,6 +292,8 @@ def accuracy_table(cr: CaseReport) -> pd.DataFrame:
         most = run["flagged_fraction_max"].iloc[1:] if "flagged_fraction_max" in run else moved
         row["flagged_max"] = float(np.max(most)) if len(most) else math.nan
         row["cpu_s"], row["wall_s"] = s["cpu_s"], s["wall_s"]
+        busy = s.get("machine_busy", False)  # older tables: no column, or NaN
+        row["machine_busy"] = isinstance(busy, (bool, np.bool_)) and bool(busy)
         rows.append(row)
     acc = pd.DataFrame(rows)
     if acc.empty:

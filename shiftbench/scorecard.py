@@ -84,6 +84,9 @@ def headline_rows(case: str, headlines, metric_of, acc: pd.DataFrame) -> list[di
                     "free_surface": _treatment(g),
                     RELATIVE_CPU: float(g[RELATIVE_CPU].median())
                     if RELATIVE_CPU in g and completed else math.nan,
+                    # a CPU time taken while the machine was busy is no cost to compare
+                    "busy": bool(g["machine_busy"].astype(bool).any())
+                    if "machine_busy" in g else False,
                 })
             ranked = sorted((r for r in per if math.isfinite(r["value"])),
                             key=lambda r: _score(r["value"], lower))
@@ -114,6 +117,10 @@ def _value(r: dict) -> str:
     return text
 
 
+#: the scorecard cell's mark of a CPU time taken on a busy machine
+BUSY_MARK = " †"
+
+
 def markdown(card: pd.DataFrame, references: dict[str, list] | None = None) -> str:
     """The scorecard as Markdown: the matrix (each case at its finest resolution), one line
     per method, then every resolution."""
@@ -127,7 +134,7 @@ def markdown(card: pd.DataFrame, references: dict[str, list] | None = None) -> s
     header = ["method", "free surface"] + [
         f"{md.text(case)}: {md.text(h)} (dx {top[(top.case == case)].dx.iloc[0]:g})"
         for case, h in columns]
-    lines = []
+    lines, busy_shown = [], False
     for label in labels:
         cells = [md.code(label), md.text(group[label] or "?")]
         for case, h in columns:
@@ -138,6 +145,9 @@ def markdown(card: pd.DataFrame, references: dict[str, list] | None = None) -> s
             r = r.iloc[0].to_dict()
             rank = f"{int(r['rank'])}/{r['ranked']}" if math.isfinite(r["rank"]) else "–"
             cpu = f", CPU ×{r[RELATIVE_CPU]:.2f}" if math.isfinite(r[RELATIVE_CPU]) else ""
+            if cpu and r.get("busy") is True:
+                cpu += BUSY_MARK
+                busy_shown = True
             cells.append(f"{_value(r)} (#{rank}{cpu})")
         lines.append(cells)
     used = []
@@ -189,6 +199,9 @@ def markdown(card: pd.DataFrame, references: dict[str, list] | None = None) -> s
             "free surface (none, tangential, taper, excluded: Shifter.free_surface_treatment; "
             "? where the tables do not say).\n\n" + matrix + "\n\n"
             + ("¹ " + "; ".join(map(md.text, sources)) + "\n\n" if sources else "")
+            + (f"{BUSY_MARK.strip()} CPU time measured while the machine was busy (load above the cores in "
+               "use, or the process stopped): not comparable with the others\n\n"
+               if busy_shown else "")
             + "\n".join(summary) + "\n\n## Every resolution\n\n"
             + long.to_markdown(index=False) + "\n")
 

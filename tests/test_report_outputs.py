@@ -218,3 +218,22 @@ def test_axis_labels_are_wrapped_never_cut():
     label = _axis_label(long)
     assert label.replace("\n", " ") == "max h|grad C| over the non-free-surface particles"
     assert all(len(line) <= 40 for line in label.splitlines()) and "…" not in label
+
+
+def test_a_busy_cpu_time_is_marked_in_the_scorecard_cell():
+    """A method whose CPU time was taken on a busy machine carries the mark in its scorecard
+    cell, with the footnote; a card with no busy run has neither."""
+    from shiftbench.api import Metric, Reading
+    acc = pd.DataFrame([
+        {"label": "a", "dx": 0.1, "status": "completed", "e": 0.1, scorecard.RELATIVE_CPU: 1.0,
+         "machine_busy": False},
+        {"label": "b", "dx": 0.1, "status": "completed", "e": 0.2, scorecard.RELATIVE_CPU: 1.3,
+         "machine_busy": True}])
+    rows = scorecard.headline_rows("case", [Reading("e")], lambda m: Metric(m, "-", "e"), acc)
+    card = pd.DataFrame(rows)
+    assert dict(zip(card["label"], card["busy"])) == {"a": False, "b": True}
+    text = scorecard.markdown(card)
+    assert "CPU ×1.30 †" in text and "CPU ×1.00 †" not in text
+    assert "† CPU time measured while the machine was busy" in text
+    calm = scorecard.markdown(card.assign(busy=False))
+    assert "†" not in calm
