@@ -73,7 +73,7 @@ def headline_rows(case: str, headlines, metric_of, acc: pd.DataFrame) -> list[di
                 values = raw[raw.map(math.isfinite)] if not broken else raw.iloc[0:0]
                 per.append({
                     "case": case, "headline": reading.key, "metric": reading.metric,
-                    "unit": "%" if metric.relative else metric.unit,
+                    "unit": "%" if metric.relative else metric.unit, "doc": metric.doc,
                     "relative": metric.relative, "lower_is_better": lower,
                     "dx": float(dx), "label": label,
                     "value": float(values.median()) if len(values) else math.nan,
@@ -131,9 +131,20 @@ def markdown(card: pd.DataFrame, references: dict[str, list] | None = None) -> s
     top = card[card["dx"] == finest]
     columns = list(dict.fromkeys(zip(top["case"], top["headline"])))
     labels, group = _grouped(list(dict.fromkeys(card["label"])), card)
+    def better(case, h) -> str:
+        first = top[(top["case"] == case) & (top["headline"] == h)].iloc[0]
+        return "smaller magnitude better" if first["lower_is_better"] else "higher better"
     header = ["method", "free surface"] + [
-        f"{md.text(case)}: {md.text(h)} (dx {top[(top.case == case)].dx.iloc[0]:g})"
-        for case, h in columns]
+        f"{md.text(case)}: {md.text(h)} (dx {top[(top.case == case)].dx.iloc[0]:g}; "
+        f"{better(case, h)})" for case, h in columns]
+    legend = []
+    for case, h in columns:
+        first = top[(top["case"] == case) & (top["headline"] == h)].iloc[0]
+        doc = str(first.get("doc", "") or "") if "doc" in top else ""
+        unit = str(first.get("unit", "") or "")
+        legend.append(f"* {md.text(case)}: {md.code(h)}: {md.text(doc or first['metric'])}"
+                      + (f" [{md.text(unit)}]" if unit not in ("", "-") else "")
+                      + f"; {better(case, h)}")
     lines, busy_shown = [], False
     for label in labels:
         cells = [md.code(label), md.text(group[label] or "?")]
@@ -198,6 +209,7 @@ def markdown(card: pd.DataFrame, references: dict[str, list] | None = None) -> s
             "the baseline in the same cell. Methods are grouped by what their law does at a "
             "free surface (none, tangential, taper, excluded: Shifter.free_surface_treatment; "
             "? where the tables do not say).\n\n" + matrix + "\n\n"
+            + "Columns:\n\n" + "\n".join(legend) + "\n\n"
             + ("¹ " + "; ".join(map(md.text, sources)) + "\n\n" if sources else "")
             + (f"{BUSY_MARK.strip()} CPU time measured while the machine was busy (load above the cores in "
                "use, or the process stopped): not comparable with the others\n\n"

@@ -97,7 +97,7 @@ def test_scorecard_of_two_cases(two_cases):
     for _, g in card.groupby(["case", "headline", "dx"]):
         assert sorted(g["rank"]) in ([1, 2], [1, 1]) and set(g["ranked"]) == {2}
     text = (two_cases / "report" / "scorecard.md").read_text()
-    assert "elliptical_drop: axis_error_minor (dx 0.05)" in text and "`delta_plus`: best in" in text
+    assert "elliptical_drop: axis_error_minor (dx 0.05; smaller magnitude better)" in text and "`delta_plus`: best in" in text
     assert "[Scorecard](scorecard.md)" in (two_cases / "report" / "index.md").read_text()
 
 
@@ -237,3 +237,5 @@ def test_a_busy_cpu_time_is_marked_in_the_scorecard_cell():
     assert "† CPU time measured while the machine was busy" in text
     calm = scorecard.markdown(card.assign(busy=False))
     assert "†" not in calm
+    # the header says which way is better; the legend what the metric is
+    assert "case: e (dx 0.1; smaller magnitude better)" in text and "* case: `e`: e; smaller" in text
