@@ -50,8 +50,8 @@ def _fields(snap: dict) -> dict[str, np.ndarray]:
 
 def series_names(summary) -> dict[str, str]:
     """The file stem of each run's series: case, method label, dx and repetition, as a reader
-    names the run (``oscillating_droplet.lniips_free_surface=band.dx0.01.r0``); the run id
-    where two runs would share a name or a table lacks the columns."""
+    names the run (``CASE.LABEL.dxDX.rREPEAT``, a variant's brackets written as ``_``); the
+    run id where two runs would share a name or a table lacks the columns."""
     if summary is None or not {"case", "label", "dx", "repeat"} <= set(summary.columns):
         return {}
     names = {}

@@ -131,20 +131,15 @@ def markdown(card: pd.DataFrame, references: dict[str, list] | None = None) -> s
     top = card[card["dx"] == finest]
     columns = list(dict.fromkeys(zip(top["case"], top["headline"])))
     labels, group = _grouped(list(dict.fromkeys(card["label"])), card)
-    def better(case, h) -> str:
+    header, legend = ["method", "free surface"], []
+    for case, h in columns:  # each column's first row says what the headline is
         first = top[(top["case"] == case) & (top["headline"] == h)].iloc[0]
-        return "smaller magnitude better" if first["lower_is_better"] else "higher better"
-    header = ["method", "free surface"] + [
-        f"{md.text(case)}: {md.text(h)} (dx {top[(top.case == case)].dx.iloc[0]:g}; "
-        f"{better(case, h)})" for case, h in columns]
-    legend = []
-    for case, h in columns:
-        first = top[(top["case"] == case) & (top["headline"] == h)].iloc[0]
-        doc = str(first.get("doc", "") or "") if "doc" in top else ""
+        better = "smaller magnitude better" if first["lower_is_better"] else "higher better"
         unit = str(first.get("unit", "") or "")
-        legend.append(f"* {md.text(case)}: {md.code(h)}: {md.text(doc or first['metric'])}"
-                      + (f" [{md.text(unit)}]" if unit not in ("", "-") else "")
-                      + f"; {better(case, h)}")
+        header.append(f"{md.text(case)}: {md.text(h)} (dx {first['dx']:g}; {better})")
+        legend.append(f"* {md.text(case)}: {md.code(h)}: "
+                      f"{md.text(str(first.get('doc', '') or '') or first['metric'])}"
+                      + (f" [{md.text(unit)}]" if unit not in ("", "-") else "") + f"; {better}")
     lines, busy_shown = [], False
     for label in labels:
         cells = [md.code(label), md.text(group[label] or "?")]
