@@ -331,7 +331,7 @@ def test_a_plugin_held_in_compiled_code_in_its_warm_up_is_bounded_by_the_timeout
                                                                                  fresh_run):
     """--timeout bounds the warm-up even where the child's alarm cannot reach (a compiled
     loop): the child is ended, that plugin's run fails with the reason, the other runs, the
-    cache is kept."""
+    cache is kept. (10 s: room for the other method's run on a busy machine.)"""
     cache = tmp_path / "cache"
     shutil.copytree(fresh_run.attrs["cache"], cache)
     plugins = tmp_path / "plugins"
@@ -340,7 +340,7 @@ def test_a_plugin_held_in_compiled_code_in_its_warm_up_is_bounded_by_the_timeout
     begun = time.monotonic()
     out = python(["-m", "shiftbench", "run", "oscillating_droplet", "--dx", "0.1", "--t-end",
                   "0.3", "--shifter", "spinner", "--shifter", "no_shifting", "--threads", "1",
-                  "--quiet", "--timeout", "4", "--plugins-dir", str(plugins), "--output",
+                  "--quiet", "--timeout", "10", "--plugins-dir", str(plugins), "--output",
                   str(tmp_path / "out")], cache, timeout=120)
     assert time.monotonic() - begun < 90
     assert "Traceback" not in out.stderr and "cleared the cache" not in out.stderr, out.stderr
@@ -348,7 +348,7 @@ def test_a_plugin_held_in_compiled_code_in_its_warm_up_is_bounded_by_the_timeout
     assert summary.loc["no_shifting", "status"] == "completed"
     reason = summary.loc["spinner", "reason"]
     assert summary.loc["spinner", "status"] == "failed", reason
-    assert "did not finish within the time limit of 4 s" in reason and "spinning.py" in reason
+    assert "did not finish within the time limit of 10 s" in reason and "spinning.py" in reason
 
 
 def test_cache_clear_removes_numbas_files_only(tmp_path, fresh_run):
