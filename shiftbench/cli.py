@@ -676,7 +676,14 @@ def _cmd_check_plugin(args, registry) -> int:
 def _cmd_cache(args, registry) -> int:
     from shiftbench import compiled
     if args.action == "clear":
-        freed = compiled.clear()
+        from filelock import Timeout
+        try:
+            freed = compiled.clear(note=lambda text: print(f"shiftbench: {text}; clearing "
+                                                           "once it has finished",
+                                                           file=sys.stderr, flush=True))
+        except Timeout:
+            raise UsageError(f"another process held the lock of numba's cache {compiled.root()} "
+                             f"for {compiled.WRITE_WAIT:g} s: nothing was cleared") from None
         print(f"cleared numba's cache {compiled.root()} ({freed / 2**20:.1f} MiB); the next run "
               "compiles again")
         return 0

@@ -41,7 +41,7 @@ CHECK_NAME = "last-check.json"
 WRITE_WAIT = 900.0
 
 _state = {"root": None, "digest": None, "lock": None, "rejected": [], "stale": [],
-          "installed": False}
+          "uncached": [], "lock_lost": False, "installed": False}
 
 
 class CacheError(Exception):
@@ -195,6 +195,9 @@ def _save(self, key, data):
     """IndexDataCacheFile.save: under the write lock; the data file (sealed) before the index
     that points at it, both replaced atomically (numba's _open_for_write)."""
     from filelock import Timeout
+    if _state["lock_lost"]:  # this process waited its WRITE_WAIT once: not again per entry
+        not_cached(LOCK_LOST)
+        return
     try:
         with writer(wait=WRITE_WAIT):
             overloads = _index_damaged(self)
@@ -211,9 +214,31 @@ def _save(self, key, data):
                 overloads[key] = name
                 self._save_index(overloads)
     except Timeout:  # another process holds the cache too long: run this code uncached
-        pass
-    except OSError:  # a full or read-only disk: the code runs, uncached (as numba does)
-        pass
+        lock_lost()
+    except OSError as exc:  # a full or read-only disk, a lock that cannot be taken
+        not_cached(exc.strerror or type(exc).__name__)
+
+
+#: the reason :func:`lock_lost` gives
+LOCK_LOST = "its write lock was held by another process"
+
+
+def lock_lost() -> None:
+    """The write lock could not be had within WRITE_WAIT (a stuck or very long compile
+    elsewhere): this process compiles without caching from now on, and says so."""
+    not_cached(f"{LOCK_LOST} for {WRITE_WAIT:g} s", lock=True)
+
+
+def not_cached(why: str, lock: bool = False) -> None:
+    """numba runs the code it could not save (the same machine code, compiled in this
+    process); say so once per process, and keep it for the run's summary (``uncached``).
+    ``lock``: the reason is the lock: do not wait for it again in this process."""
+    _state["lock_lost"] = _state["lock_lost"] or lock
+    if not _state["uncached"]:
+        print(f"shiftbench: warning: numba's cache {root()} could not be written ({why}); "
+              "this process runs code it compiled itself, and the next one compiles it again",
+              file=sys.stderr)
+    _state["uncached"].append(why)
 
 
 def _load(self, key):
@@ -245,6 +270,12 @@ def rejected() -> list[str]:
     return list(_state["rejected"])
 
 
+def uncached() -> list[str]:
+    """Why each entry this process compiled could not be saved (empty: all were, or none was
+    compiled here)."""
+    return list(_state["uncached"])
+
+
 def stale() -> list[str]:
     """Of :func:`rejected`, the intact entries of other sources (another checkout or version
     of shiftbench writing into the same folder): nothing is wrong with them."""
@@ -266,14 +297,17 @@ def own_files(folder: Path) -> list[Path]:
     return found
 
 
-def clear() -> int:
+def clear(note=None) -> int:
     """Delete numba's cached entries and the self-check's record (under the write lock),
     nothing else: a file or folder someone else keeps in the folder stays, and so does a
-    subfolder that still holds one. Returns the bytes freed."""
+    subfolder that still holds one. Returns the bytes freed. A compile under way holds the
+    lock for its whole priming: ``clear`` waits for it (``note(text)`` told once), so that
+    the compiling run's self-check and its entries stay one unit; filelock.Timeout after
+    WRITE_WAIT."""
     folder = root()
     if not folder.is_dir():
         return 0
-    with writer(wait=WRITE_WAIT):
+    with writer(wait=WRITE_WAIT, note=note):
         freed, emptied = 0, set()
         for path in own_files(folder):
             try:

@@ -3,6 +3,7 @@ and checks it (shiftbench/selfcheck.py), so that every run of an invocation load
 machine code (docs/compiled-code.md)."""
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import queue
@@ -165,6 +166,9 @@ def _run_prime_child(configs, plugins_dirs, note, timeout, skip=(), verbose=Fals
         proc.wait()
         raise
     if result is not None:
+        if result.get("uncached"):  # the runs will not find the code: say it once, here
+            compiled.not_cached(result["uncached"][0], lock=compiled.LOCK_LOST in
+                                result["uncached"][0])
         if result["rejected"]:
             note(_rejected_note(len(result["rejected"]), int(result.get("stale", 0))))
         if result["ok"]:
@@ -206,7 +210,13 @@ def _prime_child(parent: int, configs: list[str], plugins_dirs: list[str],
         entry = registry.entries.get(kind, {}).get(name)
         return f"{kind[:-1]} '{name}' [{entry.origin if entry else 'unknown'}]"
 
-    with compiled.writer(note=lambda text: _say("note", text)):
+    from filelock import Timeout
+    with contextlib.ExitStack() as held:
+        try:  # the whole priming is one writer: the entries and their self-check go together
+            held.enter_context(compiled.writer(wait=compiled.WRITE_WAIT,
+                                               note=lambda text: _say("note", text)))
+        except Timeout:  # a stuck writer elsewhere: compile and check here, uncached
+            compiled.lock_lost()
         for k, text in enumerate(configs):
             case, case_params, solver, solver_params, shifter, shifter_params = json.loads(text)
             _say("stage", json.dumps({
@@ -226,6 +236,7 @@ def _prime_child(parent: int, configs: list[str], plugins_dirs: list[str],
         result = selfcheck.run(registry, compiled_only=True, stage=check_stage, skip=skip)
         result["rejected"] = compiled.rejected()
         result["stale"] = len(compiled.stale())
+        result["uncached"] = compiled.uncached()
         compiled.record_check(result, primed=configs)
     _say("result", json.dumps(result))
     sys.stdout.flush()

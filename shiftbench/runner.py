@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 
-from shiftbench import machine, provenance, signals
+from shiftbench import compiled, machine, provenance, signals
 from shiftbench.api import Diverged, Shifter
 from shiftbench.schema import RESERVED, SNAPSHOT_FIELDS
 from shiftbench.simulation import (Simulation, describe_non_finite, force_columns,
@@ -236,6 +236,8 @@ def _provenance() -> dict:
             **machine.threading(), "git_sha": provenance.git_sha(),
             "machine": platform.machine(), "cpu_model": provenance.cpu_model(),
             "cpu_count": os.cpu_count(),
+            # why compiled code could not be cached in this process ("" when it all was)
+            "cache_uncached": "; ".join(dict.fromkeys(compiled.uncached())),
             **{f"version_{k}": v for k, v in provenance.versions().items()}}
 
 

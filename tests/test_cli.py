@@ -61,6 +61,9 @@ def test_list_shows_builtins_with_origin():
     (["run", "dam_break", "--shifter", "no_shifting", "--param", "solver.viscosity=morris"],
      "wcsph.viscosity=morris needs a case with a kinematic viscosity nu; dam_break has none"),
     (["frobnicate"], "invalid choice"),
+    # a skin beyond the domain lists every pair: a configuration error, never a "diverged" run
+    (["run", "oscillating_droplet", "--shifter", "no_shifting", "--param", "solver.skin=1e6"],
+     "parameter 'wcsph.skin' must be <= 10; got 1000000.0"),
     (["run", "oscillating_droplet", "--shifter", "no_shifting", "--count-instructions", "0"],
      "--count-instructions needs a number of steps >= 1, got 0"),
     # dt = 0.01 s at dx 0.1: 0.05 s is 5 steps

@@ -434,3 +434,82 @@ def test_a_check_record_of_another_shape_is_one_line(tmp_path, record):
     out = python(["-m", "shiftbench", "cache"], cache)
     assert out.returncode == 0 and "Traceback" not in out.stderr, out.stderr
     assert "check:" in out.stdout
+
+
+HOLD_LOCK = textwrap.dedent("""
+    import sys, time
+    from filelock import FileLock
+    from shiftbench import compiled
+    lock = FileLock(str(compiled.root() / compiled.LOCK_NAME))
+    lock.acquire()
+    print("held", flush=True)
+    time.sleep(float(sys.argv[1]))
+""")
+
+
+def test_cache_clear_waits_for_a_compile_under_way(tmp_path):
+    """A compile holds the write lock for its whole priming: `cache clear` says it waits,
+    then clears once the lock is free (before: a silent wait of up to 15 minutes)."""
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    (cache / "x.1.nbc").write_text("")
+    holder = subprocess.Popen([sys.executable, "-c", HOLD_LOCK, "8"], env=env_for(cache),
+                              stdout=subprocess.PIPE, text=True)
+    assert holder.stdout.readline().strip() == "held"
+    begun = time.monotonic()
+    out = python(["-m", "shiftbench", "cache", "clear"], cache, timeout=120)
+    holder.wait()
+    assert out.returncode == 0, out.stderr
+    assert "waiting for another shiftbench process that is compiling" in out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1 and "cleared" in out.stdout
+    assert time.monotonic() - begun > 1.0 and not (cache / "x.1.nbc").exists()
+
+
+UNLOCKABLE = textwrap.dedent("""
+    import json, sys
+    from filelock import FileLock
+    from shiftbench import compiled
+    from shiftbench.runner import _provenance
+    held = FileLock(str(compiled.root() / compiled.LOCK_NAME))  # another writer's
+    if sys.argv[2] == "held":
+        held.acquire()
+    compiled.WRITE_WAIT = 0.2
+    sys.path.insert(0, sys.argv[1])
+    import tiny
+    values = [tiny.add_one(1.0), tiny.twice(2.0)]
+    print(json.dumps({"values": values, "uncached": compiled.uncached(),
+                      "summary": _provenance()["cache_uncached"]}))
+""")
+
+TINY = """
+from numba import njit
+
+@njit(cache=True)
+def add_one(x):
+    return x + 1.0
+
+@njit(cache=True)
+def twice(x):
+    return 2.0 * x
+"""
+
+
+def test_a_cache_whose_lock_is_held_runs_uncached_and_says_so(tmp_path):
+    """A write lock another process holds past WRITE_WAIT: the code runs (compiled in the
+    process), one line on stderr says it was not cached, the summary's cache_uncached says
+    why, the process waits once, not per entry; with the lock free the entries are saved."""
+    cache, code = tmp_path / "cache", tmp_path / "code"
+    code.mkdir()
+    (code / "tiny.py").write_text(TINY)
+    held = python(["-c", UNLOCKABLE, str(code), "held"], cache)
+    assert held.returncode == 0, held.stderr[-2000:]
+    got = json.loads(held.stdout.strip().splitlines()[-1])
+    assert got["values"] == [2.0, 4.0]
+    assert len(got["uncached"]) == 2 and "held by another process" in got["summary"]
+    lines = held.stderr.strip().splitlines()
+    assert len(lines) == 1 and "could not be written" in lines[0], held.stderr
+    assert not list(cache.rglob("tiny.*.nbc"))
+    free = python(["-c", UNLOCKABLE, str(code), "free"], cache)
+    got = json.loads(free.stdout.strip().splitlines()[-1])
+    assert got["uncached"] == [] and got["summary"] == "" and not free.stderr.strip()
+    assert len(list(cache.rglob("tiny.*.nbc"))) == 2

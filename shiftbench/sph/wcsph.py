@@ -537,7 +537,9 @@ class WCSPH(Solver):
                                "(delta_sph), on approaching pairs only (monaghan), or Morris et "
                                "al. 1997 with the case's nu (morris); docs/equations.md §4.1",
                                choices=("case", "delta_sph", "monaghan", "morris")),
-        "skin": Parameter(0.5, "dx", "Verlet skin of the neighbour list", low=0.0),
+        # above ~10 dx the list is the cost: (2h + skin)^2 / (2h)^2 = 19x the pairs at h = 1.5 dx,
+        # and a skin larger than the domain lists every pair (N^2 memory)
+        "skin": Parameter(0.5, "dx", "Verlet skin of the neighbour list", low=0.0, high=10.0),
         "density_gradient": Parameter("every_stage", "-", "<grad rho> of the density diffusion: "
                                       "computed at every RK4 stage (every_stage, Antuono 2012), "
                                       "or at a step's first stage and reused by the other three "
