@@ -16,7 +16,6 @@ import functools
 import math
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from shiftbench import hookimpl
 from shiftbench.api import (SMOOTHING_RATIO, Case, MeasureContext, Metric, Parameter, ParameterError, ParticleState,
@@ -27,6 +26,7 @@ from shiftbench.geometry import ellipse_axes, ellipse_outline, lattice_disk
 @functools.lru_cache(maxsize=16)
 def exact_solution(A0: float, t_max: float):
     """Dense solution t -> (A [1/s], a [-]) of the elliptical-drop ODE on [0, t_max]."""
+    from scipy.integrate import solve_ivp  # here: 0.5 s of import that a listing never needs
 
     def rhs(t, y):
         A, a = y

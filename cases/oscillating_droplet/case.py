@@ -15,7 +15,6 @@ import functools
 import math
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from shiftbench import hookimpl
 from shiftbench.api import (SMOOTHING_RATIO, Case, Comparison, MeasureContext, Metric, Parameter, ParameterError,
@@ -32,6 +31,7 @@ PAPER = "NIIPS conference paper: Table II (relative CPU), text (axis errors, dis
 @functools.lru_cache(maxsize=16)
 def exact_solution(R: float, A0: float, Omega: float, t_max: float):
     """Dense solution t -> (A [1/s], a [m], b [m]) of the ellipse ODE on [0, t_max]."""
+    from scipy.integrate import solve_ivp  # here: 0.5 s of import that a listing never needs
 
     def rhs(t, y):
         A, a, b = y
