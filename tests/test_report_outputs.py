@@ -118,19 +118,28 @@ def test_the_report_is_one_page_that_opens_offline(two_cases):
 
 
 def test_the_report_in_a_real_browser(two_cases):
-    """Where Playwright and a Chromium are installed: the page loads offline, its images
-    have decoded (natural width > 0) and the scorecard table is there."""
+    """Where Playwright and a Chromium are installed: the page (under 5 MB) loads offline in
+    under 2 s, its images have decoded (natural width > 0) and the scorecard table is there."""
     sync_api = pytest.importorskip("playwright.sync_api", reason="Playwright is not installed "
                                    "(pip install playwright; a Chromium: apt-get install chromium)")
     import shutil
     system = shutil.which("chromium") or shutil.which("chromium-browser")
     with sync_api.sync_playwright() as p:
         try:
-            browser = p.chromium.launch(executable_path=system) if system else p.chromium.launch()
+            # the flags: this machine's network is closed, and Chromium's background calls
+            # would otherwise be refused at every start
+            flags = ["--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                     "--disable-component-update", "--no-first-run"]
+            browser = (p.chromium.launch(executable_path=system, args=flags) if system
+                       else p.chromium.launch(args=flags))
         except Exception as exc:  # no browser binary on this machine
             pytest.skip(f"no Chromium for Playwright here: {str(exc).splitlines()[0]}")
+        index = two_cases / "report" / "index.html"
+        assert index.stat().st_size < 5_000_000
         page = browser.new_page()
-        page.goto((two_cases / "report" / "index.html").as_uri())
+        page.goto(index.as_uri(), wait_until="load")
+        loaded = page.evaluate("performance.getEntriesByType('navigation')[0].loadEventEnd")
+        assert 0 < loaded < 2000, f"the page took {loaded:.0f} ms to load"
         widths = page.eval_on_selector_all("img", "els => els.map(e => e.naturalWidth)")
         assert widths and min(widths) > 0
         assert page.locator("#scorecard").count() == 1

@@ -41,3 +41,22 @@ def test_the_summary_reads_each_profiles_methods_and_the_change(tmp_path):
     assert lam["axis_error_a_shape@15.687"] == pytest.approx(0.0, abs=1e-12)
     assert (tmp_path / "out" / "sensitivity_axis_error_b_at_15_687.png").exists()
     assert "lambda_detector" in (tmp_path / "out" / "sensitivity.md").read_text()
+
+
+def test_a_kept_table_fills_the_choices_no_folder_gives(tmp_path):
+    """--keep: the earlier table's other choices join, named as kept; the change is taken
+    against the base that a folder gives (here: new), never the kept row of the same choice."""
+    _profile(tmp_path / "base", 0.09, (-0.04, -0.05), 0.3)
+    _profile(tmp_path / "lambda_detector", 0.06, (-0.03, -0.05), 0.2)
+    first = sensitivity.write([tmp_path / "base", tmp_path / "lambda_detector"], tmp_path / "one")
+    kept = first.assign(choice=first["choice"].replace({"lambda_detector": "monaghan"}))
+    kept.to_csv(tmp_path / "kept.csv", index=False)
+    _profile(tmp_path / "new" / "base", 0.08, (-0.04, -0.05), 0.3)
+    frame = sensitivity.write([tmp_path / "new" / "base"], tmp_path / "two", tmp_path / "kept.csv")
+    assert sorted(set(frame["choice"])) == ["base", "monaghan"]
+    mon = frame[(frame["choice"] == "monaghan") & (frame["method"] == "lniips")].iloc[0]
+    assert mon["source"].startswith("kept") and mon["axis_error_b@15.687_change"] == \
+        pytest.approx(0.06 - 0.08)
+    assert frame.loc[frame["choice"] == "base", "source"].str.endswith("base").all()
+    assert "the rows of monaghan are those of the earlier table" in \
+        (tmp_path / "two" / "sensitivity.md").read_text()
