@@ -1,8 +1,10 @@
 """numba's cache as shared state (docs/compiled-code.md): every hazard ends with the numbers
 of a fresh-cache run, bit for bit, or a one-line error; never a signal, never other numbers.
 
-Each test works on a cache folder of its own (NUMBA_CACHE_DIR), so the cold compiles here
-are real; they use the smallest runs that exercise the path (no_shifting, droplet dx 0.1).
+Each test works on a cache folder of its own (NUMBA_CACHE_DIR): a copy of the test session's
+warm cache where the hazard needs compiled entries to damage, an empty one where it needs a
+cold compile (a killed compile, Ctrl-C while priming), so that only those compile from
+nothing; they use the smallest runs that exercise the path (droplet dx 0.1).
 """
 import json
 import os
@@ -72,12 +74,17 @@ def numbers(folder: Path) -> pd.DataFrame:
 
 
 @pytest.fixture(scope="module")
-def fresh_run(tmp_path_factory):
-    """The reference: the run on an empty cache, nothing else touching it (its priming child
-    compiles; the run itself loads from the cache)."""
-    base = tmp_path_factory.mktemp("fresh")
-    out = python([*RUN, "--output", str(base / "out")], base / "cache")
+def warm_run(tmp_path_factory):
+    """The reference numbers and a warm cache to damage: RUN on the test session's own cache
+    (compiled there once, by a priming child, for every test that needs that code; the run
+    loads it), then a copy of that cache. Cached code is what every run executes, so these
+    are also the numbers a cold compile must give (test_a_killed_compile_...)."""
+    from shiftbench import compiled
+    base = tmp_path_factory.mktemp("warm")
+    shared = compiled.root()
+    out = python([*RUN, "--output", str(base / "out")], shared)
     assert out.returncode == 0, out.stderr[-2000:]
+    shutil.copytree(shared, base / "cache", ignore=shutil.ignore_patterns(compiled.LOCK_NAME))
     frame = numbers(base / "out")
     frame.attrs["cache"] = str(base / "cache")
     return frame
@@ -87,11 +94,11 @@ def search_entries(cache: Path, name: str):
     return sorted(cache.rglob(f"neighbors.{name}-*.nbc"))
 
 
-def test_damaged_entries_are_compiled_again(tmp_path, fresh_run):
+def test_damaged_entries_are_compiled_again(tmp_path, warm_run):
     """Swapped data files of one function's two entries, then truncated files: the right
     pair counts every time; then `shiftbench cache` shows the folder and clears it."""
     cache = tmp_path / "cache"
-    shutil.copytree(fresh_run.attrs["cache"], cache)  # warm: only what is damaged compiles
+    shutil.copytree(warm_run.attrs["cache"], cache)  # warm: only what is damaged compiles
     first = search(cache)
     assert first == {"counts": brute_counts(), "rejected": []}
     files = search_entries(cache, "_count")
@@ -121,12 +128,12 @@ def test_damaged_entries_are_compiled_again(tmp_path, fresh_run):
     assert not list(cache.rglob("*.nbc"))
 
 
-def test_another_checkouts_entries_are_stale_not_damaged(tmp_path, fresh_run):
+def test_another_checkouts_entries_are_stale_not_damaged(tmp_path, warm_run):
     """Entries sealed by other sources (another checkout or version of shiftbench writing into
     the same folder, here a faked digest) are compiled again and counted as stale, not as
     damaged; the priming line says so."""
     cache = tmp_path / "cache"
-    shutil.copytree(fresh_run.attrs["cache"], cache)
+    shutil.copytree(warm_run.attrs["cache"], cache)
     other = ('from shiftbench import compiled\ncompiled._state["digest"] = bytes(32)\n'
              + SEARCH.replace('"rejected": compiled.rejected()',
                               '"rejected": compiled.rejected(), "stale": compiled.stale()'))
@@ -181,17 +188,17 @@ def alive(pid: int) -> bool:
     return state != "Z"
 
 
-def test_a_later_run_loads_the_same_numbers(tmp_path, fresh_run):
+def test_a_later_run_loads_the_same_numbers(tmp_path, warm_run):
     """A run with the cache warm (code loaded, nothing compiled) agrees bit for bit."""
     cache = tmp_path / "cache"
-    shutil.copytree(fresh_run.attrs["cache"], cache)
+    shutil.copytree(warm_run.attrs["cache"], cache)
     out = python([*RUN, "--output", str(tmp_path / "later")], cache)
     assert out.returncode == 0, out.stderr[-2000:]
-    pd.testing.assert_frame_equal(numbers(tmp_path / "later"), fresh_run, check_exact=True)
+    pd.testing.assert_frame_equal(numbers(tmp_path / "later"), warm_run, check_exact=True)
 
 
 @pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="needs Linux /proc")
-def test_a_killed_compile_then_two_first_runs_at_once(tmp_path, fresh_run):
+def test_a_killed_compile_then_two_first_runs_at_once(tmp_path, warm_run):
     """A compile killed half-way (SIGKILL to its whole process group) leaves nothing that
     loads; two runs started at once on what it left both give the serial numbers."""
     cache = tmp_path / "cache"
@@ -210,7 +217,7 @@ def test_a_killed_compile_then_two_first_runs_at_once(tmp_path, fresh_run):
     for p, (_, err) in zip(procs, outs):
         assert p.returncode == 0, err[-2000:]
     for k in (0, 1):
-        pd.testing.assert_frame_equal(numbers(tmp_path / f"run{k}"), fresh_run, check_exact=True)
+        pd.testing.assert_frame_equal(numbers(tmp_path / f"run{k}"), warm_run, check_exact=True)
 
 
 @pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="needs Linux /proc")
@@ -251,14 +258,14 @@ def shiftbench_compiled_checks():
 
 
 @pytest.mark.parametrize("crash", ["entry", "code"])
-def test_a_crash_clears_the_cache_only_when_the_cache_causes_it(tmp_path, fresh_run, crash):
+def test_a_crash_clears_the_cache_only_when_the_cache_causes_it(tmp_path, warm_run, crash):
     """A crash in the priming child runs it again on an empty cache of its own: a crash that
     the cache causes (a damaged entry) clears numba's files, and the check then passes; a
     crash of the plugin's code (also on the empty cache) names the plugin and the stage,
     clears nothing and skips that check. A file of someone else's in the folder survives
     both."""
     cache = tmp_path / "cache"
-    shutil.copytree(fresh_run.attrs["cache"], cache)  # warm: only the retry compiles
+    shutil.copytree(warm_run.attrs["cache"], cache)  # warm: only the retry compiles
     (cache / "plugins_0").mkdir()
     (cache / "plugins_0" / "damaged.1.nbc").write_text("")
     (cache / "thesis.tex").write_text("mine")
@@ -300,11 +307,11 @@ def shiftbench_register_shifters():
 """
 
 
-def test_a_plugin_that_crashes_its_warm_up_fails_alone(tmp_path, fresh_run):
+def test_a_plugin_that_crashes_its_warm_up_fails_alone(tmp_path, warm_run):
     """A shifter that kills the process in its warm-up: its run is failed with a reason
     naming it and the stage, the other method runs, the cache is not cleared."""
     cache = tmp_path / "cache"
-    shutil.copytree(fresh_run.attrs["cache"], cache)
+    shutil.copytree(warm_run.attrs["cache"], cache)
     entries = set(cache.rglob("*.nbc"))
     plugins = tmp_path / "plugins"
     plugins.mkdir()
@@ -349,12 +356,12 @@ def shiftbench_register_shifters():
 
 
 def test_a_plugin_held_in_compiled_code_in_its_warm_up_is_bounded_by_the_timeout(tmp_path,
-                                                                                 fresh_run):
+                                                                                 warm_run):
     """--timeout bounds the warm-up even where the child's alarm cannot reach (a compiled
     loop): the child is ended, that plugin's run fails with the reason, the other runs, the
     cache is kept. (10 s: room for the other method's run on a busy machine.)"""
     cache = tmp_path / "cache"
-    shutil.copytree(fresh_run.attrs["cache"], cache)
+    shutil.copytree(warm_run.attrs["cache"], cache)
     plugins = tmp_path / "plugins"
     plugins.mkdir()
     (plugins / "spinning.py").write_text(SPINNING_SHIFTER)
@@ -372,11 +379,11 @@ def test_a_plugin_held_in_compiled_code_in_its_warm_up_is_bounded_by_the_timeout
     assert "did not finish within the time limit of 10 s" in reason and "spinning.py" in reason
 
 
-def test_cache_clear_removes_numbas_files_only(tmp_path, fresh_run):
+def test_cache_clear_removes_numbas_files_only(tmp_path, warm_run):
     """`cache clear` deletes numba's index and data files and the check record, never a
     file or folder of someone else's (a thesis beside the cache, a folder inside it)."""
     cache = tmp_path / "cache"
-    shutil.copytree(fresh_run.attrs["cache"], cache)
+    shutil.copytree(warm_run.attrs["cache"], cache)
     (cache / "thesis.tex").write_text("mine")
     (cache / "sub").mkdir()
     (cache / "sub" / "notes.txt").write_text("mine too")
