@@ -331,6 +331,14 @@ def test_the_droplets_claims_table_follows_the_measured_values():
     variant, _ = claims.ledger(acc, pd.DataFrame({"label": [], "dx": [], "repeat": [], "t": []}))
     assert variant.attrs["implicit"] == "lniips[surface_detector=lambda]"
     assert variant["verdict"].iloc[0] == "reproduced"
+    # CPU times of a busy machine: the cost claims get no verdict, the errors keep theirs
+    acc = pd.DataFrame([{"label": m, "dx": 0.01, "status": "completed", "machine_busy": True,
+                         "axis_error_a@15.687": 0.022, "relative_cpu": cpu}
+                        for m, cpu in (("lniips", 1.36), ("delta_plus", 1.10))])
+    busy, _ = claims.ledger(acc, pd.DataFrame({"label": [], "dx": [], "repeat": [], "t": []}))
+    got = dict(zip(busy["claim"], busy["verdict"]))
+    assert got["relative CPU of L-NIIPS (Table II)"] == claims.BUSY
+    assert got["semi-major axis error at tU/R = 15.687 (L-NIIPS)"] == "reproduced"
 
 
 def test_a_profile_sets_its_own_parameters_over_the_suites():

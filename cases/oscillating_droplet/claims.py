@@ -56,9 +56,24 @@ def _system_share(ts: pd.DataFrame, dx: float, label: str) -> tuple[float, float
             float(later.max()) if len(later) else math.nan)
 
 
-def _verdict(ours: float, paper: float, tolerance: float | None, *, below: bool = False) -> str:
+#: the verdict of a cost claim whose CPU times were measured on a busy machine
+BUSY = "indicative only (busy machine)"
+
+
+def _busy(acc: pd.DataFrame) -> bool:
+    """Whether any completed run the CPU ratios come from ran on a busy machine."""
+    if "machine_busy" not in acc:
+        return False
+    done = acc[acc["status"] == "completed"]
+    return bool(done["machine_busy"].fillna(False).astype(bool).any())
+
+
+def _verdict(ours: float, paper: float, tolerance: float | None, *, below: bool = False,
+             busy: bool = False) -> str:
     if not math.isfinite(ours):
         return "not measured"
+    if busy:
+        return BUSY
     if below:
         return "reproduced" if ours < paper else "not reproduced"
     return "reproduced" if abs(ours - paper) <= tolerance * abs(paper) else "not reproduced"
@@ -80,6 +95,7 @@ def ledger(acc: pd.DataFrame, ts: pd.DataFrame) -> tuple[pd.DataFrame, float | N
     r_implicit = _value(acc, implicit, "relative_cpu")
     r_explicit = _value(acc, explicit, "relative_cpu")
     mean_share, max_share, later_share = _system_share(ts, dx, implicit)
+    busy = _busy(acc)
     rows = [  # (claim, the paper's value, ours, relative tolerance; None: "below it")
         ("semi-major axis error at tU/R = 15.687 (L-NIIPS)", 0.022,
          _value(acc, implicit, "axis_error_a@15.687"), axis),
@@ -100,10 +116,11 @@ def ledger(acc: pd.DataFrame, ts: pd.DataFrame) -> tuple[pd.DataFrame, float | N
         "claim": claim, "paper": paper, "measured": ours,
         "ratio": ours / paper if math.isfinite(ours) else math.nan,
         "reproduced when": "below it" if tol is None else f"within {tol:.0%} of it",
-        "verdict": _verdict(ours, paper, tol, below=tol is None)}
+        "verdict": _verdict(ours, paper, tol, below=tol is None,
+                            busy=busy and tol == cost)}
         for claim, paper, ours, tol in rows])
     table.attrs.update(mean_share=mean_share, later_share=later_share, implicit=implicit,
-                       explicit=explicit)
+                       explicit=explicit, busy=busy)
     return table, dx
 
 
@@ -145,6 +162,10 @@ def write(report) -> list[str]:
             f"largest after t = {STARTUP:g} s: {_fraction(table.attrs['later_share'])}). One instant can mislead: 15.687 s lies near a trough of the axis errors; "
             "over the whole run L-NIIPS's RMS axis errors are "
             + " and ".join(_fraction(v) for v in rms.values())
-            + " (semi-major, semi-minor; accuracy.md has every method's). Generated from the "
+            + " (semi-major, semi-minor; accuracy.md has every method's)."
+            + (" The CPU times were measured on a busy machine (`machine_busy`): the cost "
+               "claims' ratios are shown, but judged only on an idle one (instruction counts, "
+               "`--count-instructions`, do not depend on it)." if table.attrs["busy"] else "")
+            + " Generated from the "
             "report's tables by cases/oscillating_droplet/claims.py.")
     return [report.save_table(table, "claims", "The NIIPS paper's claims, measured", text)]
