@@ -211,6 +211,10 @@ def test_every_run_records_the_machine_and_its_memory(registry):
     from shiftbench.runner import execute
     from shiftbench.spec import RunSpec
     spec = RunSpec("oscillating_droplet", "lniips", case_params={"dx": 0.025, "t_end": 0.05})
+    # the second run of the process: the first may start what a process starts once (the
+    # threading layer, numba's runtime), a few MB that no particle count explains (seen with
+    # pytest-xdist, where this test can be a worker's first run: 2,087 B per particle)
+    execute(registry, spec, 1)
     _, summary, _ = execute(registry, spec, 1)
     assert summary["cell"] == spec.cell() and summary["host"]
     for key in ("load_start", "load_end", "cpu_affinity", "cores_in_use"):
