@@ -450,7 +450,7 @@ HOLD_LOCK = textwrap.dedent("""
     lock = FileLock(str(compiled.root() / compiled.LOCK_NAME))
     lock.acquire()
     print("held", flush=True)
-    time.sleep(float(sys.argv[1]))
+    sys.stdin.read()  # until the test closes our stdin: no timing to guess
 """)
 
 
@@ -460,16 +460,22 @@ def test_cache_clear_waits_for_a_compile_under_way(tmp_path):
     cache = tmp_path / "cache"
     cache.mkdir()
     (cache / "x.1.nbc").write_text("")
-    holder = subprocess.Popen([sys.executable, "-c", HOLD_LOCK, "8"], env=env_for(cache),
-                              stdout=subprocess.PIPE, text=True)
+    holder = subprocess.Popen([sys.executable, "-c", HOLD_LOCK], env=env_for(cache),
+                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     assert holder.stdout.readline().strip() == "held"
-    begun = time.monotonic()
-    out = python(["-m", "shiftbench", "cache", "clear"], cache, timeout=120)
-    holder.wait()
-    assert out.returncode == 0, out.stderr
-    assert "waiting for another shiftbench process that is compiling" in out.stderr
-    assert len(out.stderr.strip().splitlines()) == 1 and "cleared" in out.stdout
-    assert time.monotonic() - begun > 1.0 and not (cache / "x.1.nbc").exists()
+    clear = subprocess.Popen([sys.executable, "-m", "shiftbench", "cache", "clear"],
+                             env=env_for(cache), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             text=True)
+    try:
+        said = clear.stderr.readline()  # the wait is said before anything is cleared
+        assert "waiting for another shiftbench process that is compiling" in said, said
+        assert (cache / "x.1.nbc").exists() and clear.poll() is None
+    finally:
+        holder.communicate("")  # the compile "ends": the lock is free
+    out, err = clear.communicate(timeout=120)
+    assert clear.returncode == 0, err
+    assert not err.strip() and "cleared" in out  # one line in all
+    assert not (cache / "x.1.nbc").exists()
 
 
 UNLOCKABLE = textwrap.dedent("""
