@@ -165,10 +165,11 @@ class CellProgress:
             if not quiet and sys.stderr.isatty() else None
 
     def update(self, running: int, finished: int = 0, failed: int = 0) -> None:
+        """``finished`` cells ended without a failure, ``failed`` ones with one."""
         self.running, self.done, self.failed = running, self.done + finished, self.failed + failed
         text = f"{self.done} done, {self.running} running, {self.failed} failed of {self.total}"
         if self.bar is not None:
-            self.bar.update(finished)
+            self.bar.update(finished + failed)
             self.bar.set_postfix_str(text)
         elif not self.quiet and (finished or failed):
             print(f"cells: {text}", file=sys.stderr, flush=True)
@@ -254,7 +255,7 @@ def run_local_workers(registry, tasks: list[dict], out: Path, jobs: int,
                 record_failed(registry, out, t, _exit_reason(code))
                 failed = _failed_in_main(out, t)
                 ok += not failed
-                progress.update(len(running), finished=1, failed=int(bool(failed)))
+                progress.update(len(running), finished=int(not failed), failed=int(bool(failed)))
     except BaseException:  # Ctrl-C or an error here: no worker outlives the coordinator
         for proc in running:
             proc.terminate()
@@ -428,7 +429,7 @@ def wait(registry, jobs, tasks: list[dict], out: Path, quiet: bool = False,
                                        + (text[-1] if text else type(exc).__name__)) if exc else 0
                 failed += _failed_in_main(out, t)
                 ok += not failed
-                progress.update(len(pending), finished=1, failed=int(bool(failed)))
+                progress.update(len(pending), finished=int(not failed), failed=int(bool(failed)))
             if pending:
                 progress.update(len(pending))
                 time.sleep(poll)

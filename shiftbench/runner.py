@@ -132,7 +132,7 @@ class _Sampler:
                           **sim.diagnostics()})
         if round(sim.t, 9) in self.snapshot_at:
             fields = sim.snapshot()
-            own = case.snapshot_fields(sim.state, sim.t)
+            own = checked_snapshot_fields(case, sim.state, sim.t)
             clash = sorted(set(own) & set(SNAPSHOT_FIELDS))
             if clash:
                 raise ValueError(f"{case.name}.snapshot_fields: {', '.join(clash)} would "
@@ -140,6 +140,26 @@ class _Sampler:
             fields.update(own)
             self.snapshots.update({f"t{sim.t:g}/{k}": v for k, v in fields.items()})
         self.seconds += time.perf_counter() - s0
+
+
+def checked_snapshot_fields(case, state, t) -> dict[str, np.ndarray]:
+    """A case's own snapshot arrays, checked: plain names, numbers only (a text or object
+    array would need pickle to be read back, and snapshots are opened without it)."""
+    own = case.snapshot_fields(state, t)
+    if not isinstance(own, dict):
+        raise ValueError(f"{case.name}.snapshot_fields() returned {type(own).__name__}, not a dict")
+    checked = {}
+    for key, value in own.items():
+        if not (isinstance(key, str) and key.isidentifier() and len(key) <= 64):
+            shown = repr(key[:40]) if isinstance(key, str) else repr(key)
+            raise ValueError(f"{case.name}.snapshot_fields(): field name {shown} (an "
+                             "identifier of at most 64 characters)")
+        array = np.asarray(value)
+        if not (np.issubdtype(array.dtype, np.floating) or np.issubdtype(array.dtype, np.integer)):
+            raise ValueError(f"{case.name}.snapshot_fields(): '{key}' holds {array.dtype}, "
+                             "expected numbers")
+        checked[key] = array
+    return checked
 
 
 class _Run:

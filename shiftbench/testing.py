@@ -523,12 +523,13 @@ def check_case_short_run(cls):
            and not (k in references and math.isnan(v))]
     assert not bad, f"non-finite metrics after five steps: {', '.join(bad)}"
     from shiftbench.schema import SNAPSHOT_FIELDS
-    fields = case.snapshot_fields(sim.state, sim.t)
-    assert isinstance(fields, dict), f"snapshot_fields() returned {type(fields).__name__}"
-    for key, value in fields.items():
-        assert isinstance(key, str) and key.isidentifier(), f"snapshot field name {key!r}"
+    from shiftbench.runner import checked_snapshot_fields
+    try:
+        fields = checked_snapshot_fields(case, sim.state, sim.t)  # what a run keeps
+    except ValueError as exc:
+        raise AssertionError(str(exc)) from None
+    for key in fields:
         assert key not in SNAPSHOT_FIELDS, f"snapshot field '{key}' is one of the runner's"
-        assert isinstance(value, np.ndarray), f"snapshot field '{key}' is not an array"
 
 
 CASE_CHECKS = [check_case_declaration, check_case_builds, check_case_measures,

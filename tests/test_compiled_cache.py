@@ -75,23 +75,33 @@ def numbers(folder: Path) -> pd.DataFrame:
 
 @pytest.fixture(scope="module")
 def warm_run(tmp_path_factory):
-    """The reference numbers and a warm cache to damage: RUN on the test session's own cache
-    (compiled there once, by a priming child, for every test that needs that code; the run
-    loads it), then a copy of that cache. Cached code is what every run executes, so these
+    """The reference numbers and a warm cache to damage: RUN and SEARCH on the test session's
+    own cache (compiled there once, by a priming child, for every test that needs that code;
+    entries of older sources there are compiled again), then a copy of that cache. Cached code is what every run executes, so these
     are also the numbers a cold compile must give (test_a_killed_compile_...)."""
     from shiftbench import compiled
     base = tmp_path_factory.mktemp("warm")
     shared = compiled.root()
     out = python([*RUN, "--output", str(base / "out")], shared)
     assert out.returncode == 0, out.stderr[-2000:]
+    search(shared)  # the neighbour search's open and periodic entries, of these sources
     shutil.copytree(shared, base / "cache", ignore=shutil.ignore_patterns(compiled.LOCK_NAME))
     frame = numbers(base / "out")
     frame.attrs["cache"] = str(base / "cache")
     return frame
 
 
+def checkout_folder(cache: Path) -> Path:
+    """This checkout's entries of shiftbench/: numba keys its subfolder on the package's full
+    path, so a user's cache may also hold other checkouts' (CI's did: test in /check, the
+    developer's in /work)."""
+    from numba.core.caching import _CacheLocator
+    import shiftbench.neighbors
+    return cache / _CacheLocator.get_suitable_cache_subpath(shiftbench.neighbors.__file__)
+
+
 def search_entries(cache: Path, name: str):
-    return sorted(cache.rglob(f"neighbors.{name}-*.nbc"))
+    return sorted(checkout_folder(cache).glob(f"neighbors.{name}-*.nbc"))
 
 
 def test_damaged_entries_are_compiled_again(tmp_path, warm_run):
@@ -115,7 +125,7 @@ def test_damaged_entries_are_compiled_again(tmp_path, warm_run):
     assert second["rejected"], "the swapped entries were loaded as if they were right"
     assert search(cache) == {"counts": brute_counts(), "rejected": []}  # and saved again
 
-    for path in sorted(cache.rglob("neighbors.*.nb[ci]")):
+    for path in sorted(checkout_folder(cache).glob("neighbors.*.nb[ci]")):
         blob = path.read_bytes()
         path.write_bytes(blob[: len(blob) // 2])
     assert search(cache)["counts"] == brute_counts()

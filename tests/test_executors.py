@@ -105,7 +105,7 @@ def test_a_killed_worker_fails_its_cell_and_the_next_call_runs_it(two_cells, tmp
     longer.write_text(TWO_CELLS.replace("t_end = 0.3", "t_end = 3.0"))
     out = tmp_path / "out"
     proc = subprocess.Popen([sys.executable, "-m", "shiftbench.cli", "suite", "--config",
-                             str(longer), "--output", str(out), "--quiet", "--no-report",
+                             str(longer), "--output", str(out), "--no-report",
                              "--jobs", "2"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
     deadline = time.time() + 300
@@ -119,6 +119,7 @@ def test_a_killed_worker_fails_its_cell_and_the_next_call_runs_it(two_cells, tmp
     _, err = proc.communicate(timeout=600)
     assert proc.returncode == 1, err  # a requested run did not complete
     assert "did not complete" in err.splitlines()[-1]
+    assert "cells: 1 done, 0 running, 1 failed of 2" in err  # the killed cell is not "done"
     ts, sm, _ = results.load(out)  # readable
     failed = sm[sm.status == "failed"]
     assert len(failed) >= 1 and failed.reason.str.contains("killed by signal 9").all()
@@ -239,3 +240,13 @@ def test_a_dry_run_says_what_would_run_and_runs_nothing(tmp_path):
                    for line in lines), out.stdout
         assert "(dry run): " in lines[-1] and "nothing was run" in lines[-1]
         assert not (tmp_path / "o").exists()
+
+
+def test_progress_counts_a_failed_cell_as_failed_not_done(capsys):
+    progress = executors.CellProgress(3, quiet=False)  # stderr is no terminal here: lines
+    progress.update(2)
+    progress.update(1, finished=1)
+    progress.update(0, failed=1)
+    lines = capsys.readouterr().err.splitlines()
+    assert lines == ["cells: 1 done, 1 running, 0 failed of 3",
+                     "cells: 1 done, 0 running, 1 failed of 3"]

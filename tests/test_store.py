@@ -119,6 +119,8 @@ BAD_CASE = textwrap.dedent('''
      "text_value.measure(): 'axis_error_a' is str, not a number"),
     ("many", "measure(self, state, t, ctx):\n            return {f'm{k}': 0.0 for k in range(5000)}",
      "many.measure(): 5000 columns, at most 200"),
+    ("text_snapshot", "snapshot_fields(self, state, t):\n            return {'phase': ['liquid'] * state.n}",
+     "text_snapshot.snapshot_fields(): 'phase' holds <U6, expected numbers"),
 ])
 def test_a_case_that_breaks_the_contract_fails_its_run_not_the_process(tmp_path, case, method,
                                                                        message):
