@@ -169,3 +169,18 @@ def test_the_droplets_axis_error_splits_into_area_and_shape(registry):
         assert got["axis_error_area_part"] == pytest.approx(abs(scale0 * math.sqrt(grow) - 1.0),
                                                             abs=1e-12)
         assert got["axis_error_a_shape"] == pytest.approx(abs(shape0 * stretch - 1.0), abs=1e-12)
+
+
+@pytest.mark.parametrize("start", ["consistent", "zero"])
+def test_the_droplet_starts_from_the_pressure_it_is_asked_for(registry, start):
+    """initial_pressure: the consistent field p = P0 (1 - r^2/R^2), P0 = rho0 (A0^2 + Omega^2)
+    R^2 / 2 (1000 Pa at the defaults) read back through the equation of state at every
+    particle, or p = 0 and rho = rho0 everywhere."""
+    case, solver, _ = build_components(registry, RunSpec(
+        "oscillating_droplet", "no_shifting", case_params={"dx": 0.05, "initial_pressure": start}))
+    eos = solver.equation_of_state(case)
+    state = case.build(eos)
+    r2 = state.data[0] ** 2 + state.data[1] ** 2
+    p0 = {"consistent": 1000.0, "zero": 0.0}[start]
+    assert np.allclose(eos.pressure(state.data[4]), p0 * (1.0 - r2), rtol=1e-9, atol=1e-9)
+    assert (state.data[4] > 1000.0).all() if start == "consistent" else (state.data[4] == 1000.0).all()

@@ -71,6 +71,10 @@ class OscillatingDroplet(Case):
         "c0": Parameter(15.0, "m/s", "artificial speed of sound", low=0.0, low_open=True),
         "rho0": Parameter(1000.0, "kg/m^3", "reference density", low=0.0, low_open=True),
         "U": Parameter(1.0, "m/s", "reference velocity (Table I)", low=0.0, low_open=True),
+        # the fragment does not say how its drop starts; README.md "Initial state"
+        "initial_pressure": Parameter("consistent", "-", "consistent: p = P0 (1 - r^2/R^2) "
+                                      "(Monaghan & Rafiee 2013); zero: p = 0, rho = rho0",
+                                      choices=("consistent", "zero")),
     }
     sample_instants = (T_PAPER, T_END)
     default_suite = "table2"
@@ -163,10 +167,13 @@ class OscillatingDroplet(Case):
 
     # -- initial state -------------------------------------------------------------------------
     def build(self, eos) -> ParticleState:
-        """Lattice disk with u = A0 x, v = -A0 y, p = P0 (1 - r^2/R^2), rho from eos, m = rho dx^2."""
+        """Lattice disk with u = A0 x, v = -A0 y, p = P0 (1 - r^2/R^2) (or p = 0 with
+        initial_pressure = "zero"), rho from eos, m = rho dx^2."""
         pos = lattice_disk(self.R, self.dx)  # nodes at (k + 1/2) dx, r < R
         n = pos.shape[1]
         p0 = self.rho0 * (self.A0 ** 2 + self.Omega ** 2) * self.R ** 2 / 2.0
+        if self.initial_pressure == "zero":  # the pressure builds up from the body force
+            p0 = 0.0
         pressure = p0 * (1.0 - (pos[0] ** 2 + pos[1] ** 2) / self.R ** 2)
         data = np.empty((5, n))
         data[0:2] = pos
