@@ -260,15 +260,18 @@ SCREEN_DPI = 100
 
 def _save_screen_png(fig, path: Path) -> None:
     """fig as a palette PNG at SCREEN_DPI (Pillow, which matplotlib installs)."""
-    import io
-
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
     from PIL import Image
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=SCREEN_DPI)
-    buffer.seek(0)
-    with Image.open(buffer) as image:
-        # the fast octree: 30 ms a figure, less than writing the full-colour file
-        image.convert("RGB").quantize(256, method=Image.Quantize.FASTOCTREE).save(path)
+    # One draw into Agg's buffer: savefig draws a laid-out figure twice (once to lay it out);
+    # Figure.draw lays it out itself. Measured (pixel-identical files): a one-run report in 4.7 s
+    # of CPU instead of 5.7 s.
+    fig.set_dpi(SCREEN_DPI)
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    image = Image.frombuffer("RGBA", canvas.get_width_height(), canvas.buffer_rgba(), "raw",
+                             "RGBA", 0, 1)
+    # the fast octree: 30 ms a figure, less than writing the full-colour file
+    image.convert("RGB").quantize(256, method=Image.Quantize.FASTOCTREE).save(path)
 
 
 

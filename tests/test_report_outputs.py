@@ -119,7 +119,8 @@ def test_the_report_is_one_page_that_opens_offline(two_cases):
 
 def test_the_report_in_a_real_browser(two_cases):
     """Where Playwright and a Chromium are installed: the page (under 5 MB) loads offline in
-    under 2 s, its images have decoded (natural width > 0) and the scorecard table is there."""
+    under 2 s, each of its (lazily loaded) images decodes (natural width > 0) and the
+    scorecard table is there."""
     sync_api = pytest.importorskip("playwright.sync_api", reason="Playwright is not installed "
                                    "(pip install playwright; a Chromium: apt-get install chromium)")
     import shutil
@@ -140,7 +141,12 @@ def test_the_report_in_a_real_browser(two_cases):
         page.goto(index.as_uri(), wait_until="load")
         loaded = page.evaluate("performance.getEntriesByType('navigation')[0].loadEventEnd")
         assert 0 < loaded < 2000, f"the page took {loaded:.0f} ms to load"
-        widths = page.eval_on_selector_all("img", "els => els.map(e => e.naturalWidth)")
+        # the figures load lazily (as a reader scrolls to them): ask for each, then look
+        widths = page.evaluate("""async () => {
+            const images = [...document.images];
+            images.forEach(e => { e.loading = "eager"; });
+            await Promise.all(images.map(e => e.decode().catch(() => null)));
+            return images.map(e => e.naturalWidth); }""")
         assert widths and min(widths) > 0
         assert page.locator("#scorecard").count() == 1
         browser.close()
