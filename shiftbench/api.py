@@ -867,6 +867,13 @@ class Solver(Component):
         """Right-hand-side evaluations per step (for pair-interaction counts)."""
         return 1
 
+    def shift_interval(self) -> int:
+        """Steps between two position shifts: 1 (the default) shifts after every step, as the
+        shifting papers write it; n shifts after every n-th step only. A shifter that enters
+        the velocity is called at every right-hand side whatever this says, so a run of one
+        with an interval above 1 is refused."""
+        return 1
+
     #: the solver takes a shifting velocity (Shifter.enters = "velocity") through
     #: :meth:`set_shifting_velocity`; a run of such a shifter with a solver that does not is
     #: refused before anything is built

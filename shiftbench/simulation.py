@@ -130,6 +130,7 @@ class Simulation:
         if self.enters_velocity:
             solver.set_shifting_velocity(self._shifting_velocity)
         self.dt = solver.time_step()
+        self.shift_interval = int(solver.shift_interval())
         self.t, self.step = 0.0, 0
         self.wall_s = self.cpu_s = self.shift_wall_s = 0.0
         self.last = None            # last ShiftResult
@@ -273,9 +274,11 @@ class Simulation:
                                               self._stage_moved, self._stage_max,
                                               self._stage_limited)
             shift_w = self._stage_shift_w
-        else:
+        elif self.step % self.shift_interval == 0:
             res, moved, max_shift, limited = self._shift_after_step(dt)
             shift_w = time.perf_counter() - w1 - self._guard_w
+        else:  # Solver.shift_interval: no shift after this step
+            res, moved, max_shift, limited, shift_w = ShiftResult(), 0, 0.0, 0, 0.0
         w2 = time.perf_counter()
         self.wall_s += w2 - w0 - self._guard_w
         self.shift_wall_s += shift_w

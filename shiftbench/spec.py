@@ -136,12 +136,18 @@ def build_components(registry, spec: RunSpec):
 
 def check_entry(solver, shifter_cls) -> None:
     """A ParameterError if the shifter enters the velocity (Shifter.enters) and the solver
-    takes no shifting velocity (Solver.takes_shifting_velocity)."""
+    takes no shifting velocity (Solver.takes_shifting_velocity) or shifts only every n-th
+    step (Solver.shift_interval)."""
     if shifter_cls.enters == "velocity" and not type(solver).takes_shifting_velocity:
         raise ParameterError(
             f"shifter {shifter_cls.name} enters the velocity (a shifting velocity at every "
             f"right-hand side) and solver {solver.name} takes none; use a solver that does "
             "(wcsph), see docs/shifter-contract.md")
+    if shifter_cls.enters == "velocity" and solver.shift_interval() != 1:
+        raise ParameterError(
+            f"shifter {shifter_cls.name} enters the velocity (a shifting velocity at every "
+            f"right-hand side): solver {solver.name} shifting every {solver.shift_interval()} "
+            "steps does not apply to it; leave the interval at 1")
 
 
 def check_support(case, shifter_cls) -> None:

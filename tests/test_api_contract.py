@@ -34,7 +34,7 @@ DOCUMENTED = {
     "Solver": ["check", "describe", "equation_of_state", "setup", "time_step",
                "planned_time_step", "step", "neighbors", "body_forces", "limit_shift",
                "diagnostics", "phase_timings", "neighbor_stats", "rhs_evaluations",
-               "takes_shifting_velocity", "set_shifting_velocity"],
+               "takes_shifting_velocity", "set_shifting_velocity", "shift_interval"],
     "ShiftContext": ["state", "neighbors", "h", "dx", "dt", "t", "step", "c0", "rho0", "u_ref",
                      "timings", "timer", "pairs", "surface", "stage"],
     "ParticleState": ["data", "mass", "walls", "n", "pos", "vel", "rho", "volume", "copy"],

@@ -201,3 +201,28 @@ def test_the_integrators_have_their_order(registry):
     for integrator, low, high in (("midpoint", 2.8, 5.6), ("rk4", 11.0, 22.0)):
         errors = [np.abs(run(integrator, dt / m, m)[0] - reference)[2:4].max() for m in (2, 4)]
         assert low < errors[0] / errors[1] < high, (integrator, errors)
+
+
+def test_shifting_every_nth_step(registry):
+    """wcsph.shift_every = 3: the position shift comes after steps 3 and 6 only, and with the
+    displacement the law gives for one step (not three times it); a velocity-type shifter
+    with n = 3 is refused."""
+    from shiftbench.api import ParameterError
+    moved = {}
+    for n in (1, 3):
+        sim = Simulation(*build_components(registry, RunSpec(
+            "oscillating_droplet", "delta_plus", case_params={"dx": 0.1},
+            solver_params={"shift_every": n})))
+        moved[n] = []
+        for _ in range(6):
+            sim.advance(sim.dt)
+            moved[n].append(sim.max_shift)
+    assert all(m > 0 for m in moved[1])
+    assert [m > 0 for m in moved[3]] == [False, False, True, False, False, True]
+    # one step's law on a lattice two unshifted steps more disordered (1.6 times the shift of
+    # n = 1 at step 3, measured); scaled by n it would be about 5 times
+    assert 1.0 < moved[3][2] / moved[1][2] < 2.0
+    with pytest.raises(ParameterError, match="every 3 steps does not apply"):
+        build_components(registry, RunSpec("oscillating_droplet", "delta_plus_consistent",
+                                           case_params={"dx": 0.1},
+                                           solver_params={"shift_every": 3}))

@@ -540,6 +540,10 @@ class WCSPH(Solver):
         # above ~10 dx the list is the cost: (2h + skin)^2 / (2h)^2 = 19x the pairs at h = 1.5 dx,
         # and a skin larger than the domain lists every pair (N^2 memory)
         "skin": Parameter(0.5, "dx", "Verlet skin of the neighbour list", low=0.0, high=10.0),
+        "shift_every": Parameter(1, "steps", "a position shift after every n-th step only (1: "
+                                 "after every step, as the shifting papers write it; the law's "
+                                 "displacement is not scaled by n); docs/equations.md §4.3",
+                                 low=1, high=1000),
         "density_gradient": Parameter("every_stage", "-", "<grad rho> of the density diffusion: "
                                       "computed at every RK4 stage (every_stage, Antuono 2012), "
                                       "or at a step's first stage and reused by the other three "
@@ -754,6 +758,9 @@ class WCSPH(Solver):
 
     def rhs_evaluations(self) -> int:
         return 4 if self.integrator == "rk4" else 2
+
+    def shift_interval(self) -> int:
+        return self.shift_every
 
     def phase_timings(self) -> dict[str, float]:
         """The pair passes' wall seconds (neighbour search, density gradient, rates, the
