@@ -421,7 +421,9 @@ class NeighborList:
         if walls is not None:
             self.walls = walls
         if not np.isfinite(pos).all():
-            raise Diverged("non-finite particle positions")
+            bad = np.flatnonzero(~np.isfinite(pos).all(axis=0))
+            raise Diverged(f"non-finite positions of {bad.size} of {pos.shape[1]} particle(s) "
+                           f"in a neighbour search, the first particle {bad[0]}")
         nf = pos.shape[1]
         w = self.walls
         every = pos if w is None else np.concatenate([pos, w.pos], axis=1)

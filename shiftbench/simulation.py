@@ -262,7 +262,13 @@ class Simulation:
         w0, c0 = time.perf_counter(), time.process_time()
         self._dt, self._stage, self._stage_max, self._stage_limited = dt, 0, 0.0, 0
         self._guard_w = self._guard_c = self._stage_shift_w = 0.0
-        self.solver.step(state, dt)
+        try:
+            self.solver.step(state, dt)
+        except Diverged as exc:  # inside the step (a stage's neighbour search): say which step
+            start = (describe_non_finite(state.data) if _count_non_finite(state.data)
+                     else "the step's start state was finite")
+            raise Diverged(f"{exc}, within the solver step of step {self.step + 1} (from t = "
+                           f"{self.t:.6g} s; {start})") from None
         self.t += dt
         self.step += 1
         if _count_non_finite(state.data):

@@ -226,3 +226,20 @@ def test_shifting_every_nth_step(registry):
         build_components(registry, RunSpec("oscillating_droplet", "delta_plus_consistent",
                                            case_params={"dx": 0.1},
                                            solver_params={"shift_every": 3}))
+
+
+def test_a_divergence_inside_a_step_names_the_step_and_the_particle(registry):
+    """Particle 5's velocity NaN (and particle 6 flung, so that a stage rebuilds the neighbour
+    list): the run stops in step 1's neighbour search, naming the particle and the step, and
+    what was non-finite at the step's start."""
+    from shiftbench.api import Diverged
+    sim = Simulation(*build_components(registry, RunSpec("oscillating_droplet", "no_shifting",
+                                                         case_params={"dx": 0.1})))
+    sim.state.data[2, 5] = np.nan
+    sim.state.data[2, 6] = 50.0 * sim.case.dx / sim.dt
+    with pytest.raises(Diverged) as caught:
+        sim.advance(sim.dt)
+    text = str(caught.value)
+    assert text.startswith("non-finite positions of 1 of 316 particle(s) in a neighbour search, "
+                           "the first particle 5, within the solver step of step 1"), text
+    assert "the first, particle 5" in text  # the start state's NaN, by quantity
