@@ -281,3 +281,20 @@ def test_a_particle_inside_a_wall_cell_is_mirrored_out():
     assert data[1, 0] == pytest.approx(0.2 * dx) and data[3, 0] == 0.0 and data[2, 0] == 0.7
     assert data[0, 1] == pytest.approx(1.0 - 0.1 * dx) and data[1, 1] == pytest.approx(0.5 - 0.3 * dx)
     assert np.array_equal(data[:, 2], before[:, 2])
+
+
+def test_the_pair_trace_follows_two_particles(tmp_path):
+    """cases/dam_break/trace_pair.py (the tracing of the dam break's README): one line per
+    logged step, the distance it writes is the one of the positions it writes, the run ends
+    as the runner's would (H/dx = 20 completes)."""
+    import json
+    import math
+    from shiftbench_cases.dam_break import trace_pair
+    out = tmp_path / "pair.jsonl"
+    assert trace_pair.main(["--H-over-dx", "20", "--shifter", "delta_plus", "--pair", "0", "1",
+                            "--output", str(out)]) == 0
+    rows = [json.loads(line) for line in out.read_text().splitlines()]
+    assert rows and [r["step"] for r in rows] == sorted({r["step"] for r in rows})
+    dx = 0.6 / 20
+    for r in rows:
+        assert r["r_dx"] == pytest.approx(math.dist(r["a"][:2], r["b"][:2]) / dx, rel=1e-12)
