@@ -117,10 +117,7 @@ class _Sampler:
             raise ValueError(f"{case.name}.measure(): {len(measured)} columns, at most "
                              f"{MAX_METRICS}")
         for key, value in measured.items():  # what check-plugin checks, at every sample
-            if not (isinstance(key, str) and key.isidentifier() and len(key) <= 64):
-                shown = repr(key[:40]) if isinstance(key, str) else repr(key)
-                raise ValueError(f"{case.name}.measure(): column name {shown} (an "
-                                 "identifier of at most 64 characters)")
+            _check_plain_name(key, f"{case.name}.measure(): column name")
             if not isinstance(value, (int, float, np.integer, np.floating)):
                 raise ValueError(f"{case.name}.measure(): '{key}' is "
                                  f"{type(value).__name__}, not a number")
@@ -142,6 +139,14 @@ class _Sampler:
         self.seconds += time.perf_counter() - s0
 
 
+def _check_plain_name(key, where: str) -> None:
+    """A ValueError ``where KEY (an identifier ...)`` unless key is a str identifier of at most
+    64 characters (a table column or a snapshot field)."""
+    if not (isinstance(key, str) and key.isidentifier() and len(key) <= 64):
+        shown = repr(key[:40]) if isinstance(key, str) else repr(key)
+        raise ValueError(f"{where} {shown} (an identifier of at most 64 characters)")
+
+
 def checked_snapshot_fields(case, state, t) -> dict[str, np.ndarray]:
     """A case's own snapshot arrays, checked: plain names, numbers only (a text or object
     array would need pickle to be read back, and snapshots are opened without it)."""
@@ -150,10 +155,7 @@ def checked_snapshot_fields(case, state, t) -> dict[str, np.ndarray]:
         raise ValueError(f"{case.name}.snapshot_fields() returned {type(own).__name__}, not a dict")
     checked = {}
     for key, value in own.items():
-        if not (isinstance(key, str) and key.isidentifier() and len(key) <= 64):
-            shown = repr(key[:40]) if isinstance(key, str) else repr(key)
-            raise ValueError(f"{case.name}.snapshot_fields(): field name {shown} (an "
-                             "identifier of at most 64 characters)")
+        _check_plain_name(key, f"{case.name}.snapshot_fields(): field name")
         array = np.asarray(value)
         if not (np.issubdtype(array.dtype, np.floating) or np.issubdtype(array.dtype, np.integer)):
             raise ValueError(f"{case.name}.snapshot_fields(): '{key}' holds {array.dtype}, "
