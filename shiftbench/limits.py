@@ -24,8 +24,9 @@ def check_sampling(case, sample_dt: float) -> None:
 
 
 #: a generous memory estimate per particle (state and RK4 copies, neighbour list, kernel
-#: sums, an implicit system) [bytes]
-BYTES_PER_PARTICLE = 2048
+#: sums, an implicit system) [bytes]: the largest measured is niips's global system, 2,062
+#: per added particle at 31k-126k particles and 2,414 at 20k (docs/results.md, "Memory")
+BYTES_PER_PARTICLE = 4096
 #: particle-steps beyond which a run takes days on a workstation
 MAX_PARTICLE_STEPS = 5e10
 #: set (to 1) to run what the size check refuses (`--allow-large`)
