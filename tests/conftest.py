@@ -1,4 +1,7 @@
 """Shared fixtures: small particle sets and a registry of the installed plugins."""
+import os
+
+import numba
 import numpy as np
 import pytest
 
@@ -6,6 +9,21 @@ from shiftbench.api import ParticleState
 from shiftbench.neighbors import NeighborList
 from shiftbench.registry import load
 from shiftbench.sph.surface import detect_surface
+
+
+def pytest_configure(config):
+    # Two pytest-xdist workers share two cores. OpenMP threads that wait by spinning (libgomp's
+    # default) take the core the other worker needs: a dam break test beside a copy of itself,
+    # both on numba's default two threads, took 150 s instead of 9 s. The passive policy
+    # reaches the subprocesses the tests start too (docs/usage.md, "Threads").
+    os.environ.setdefault("OMP_WAIT_POLICY", "passive")
+
+
+@pytest.fixture(autouse=True)
+def one_thread_in_process():
+    """Each test's own numba code on one thread (a run on more sets its count itself):
+    beside the other worker a second thread only waits."""
+    numba.set_num_threads(1)
 
 
 @pytest.fixture(scope="session")
