@@ -99,6 +99,8 @@ def _parser() -> argparse.ArgumentParser:
     su.add_argument("--output", help="output folder (default shiftbench-results/SUITE-PROFILE)")
     su.add_argument("--force", action="store_true", help="rerun runs that are already complete")
     su.add_argument("--no-report", action="store_true", help="do not write DIR/report")
+    su.add_argument("--no-figures", action="store_true",
+                    help="the report's tables and pages without figures (seconds, not minutes)")
     su.add_argument("--pdf", action="store_true",
                     help="the report's figures also as PDF files (vector, for papers)")
     su.add_argument("--ranking-reference", metavar="SCORECARD_CSV",
@@ -162,6 +164,8 @@ def _parser() -> argparse.ArgumentParser:
                           "at most 3.5 MB (auto, the default: a page under 5 MB)")
     rep.add_argument("--pdf", action="store_true",
                      help="also write every figure as a PDF file (vector, for papers)")
+    rep.add_argument("--no-figures", action="store_true",
+                     help="tables and pages only, no figures (most of a report's time)")
     rep.add_argument("--ranking-reference", metavar="SCORECARD_CSV",
                      help="a scorecard.csv (e.g. reports/scorecard/scorecard.csv) to compare "
                           "each case's ranking with: a rank correlation per case")
@@ -584,6 +588,7 @@ def _cmd_suite(args, registry) -> int:
     from shiftbench import suite as suites
     if (args.suite is None) == (args.config is None):
         raise UsageError("give a suite name (e.g. table2, all) or --config FILE, not both")
+    _figure_options(args)
     args.suite = args.suite or args.config
     if args.repeat is not None and args.repeat < 1:
         raise UsageError(f"--repeat must be >= 1, got {args.repeat}")
@@ -642,7 +647,8 @@ def _cmd_suite(args, registry) -> int:
         from shiftbench import report
         where = report.build(out, out / "report", registry,
                              " ".join(["shiftbench", *sys.argv[1:]]), baseline, note=_warn,
-                             pdf=args.pdf, ranking_reference=_reference(args))
+                             pdf=args.pdf, ranking_reference=_reference(args),
+                             figures=not args.no_figures)
         if not args.quiet:
             print(f"report written to {where}/")
     if args.vtk:
@@ -765,8 +771,14 @@ def _reference(args) -> Path | None:
     return path
 
 
+def _figure_options(args) -> None:
+    if args.pdf and args.no_figures:
+        raise UsageError("--pdf writes figures and --no-figures none: give one of them")
+
+
 def _cmd_report(args, registry) -> int:
     from shiftbench import report
+    _figure_options(args)
     folders = [Path(f) for f in args.results]
     for src in folders:
         if not (src / results.SUMMARY).exists():  # every run failed before a sample
@@ -780,7 +792,8 @@ def _cmd_report(args, registry) -> int:
                          " ".join(["shiftbench", *sys.argv[1:]]),
                          args.baseline, note=_warn, particle_fields=args.particle_field,
                          embed_figures={"auto": None, "embed": True, "link": False}[args.html],
-                         pdf=args.pdf, ranking_reference=_reference(args))
+                         pdf=args.pdf, ranking_reference=_reference(args),
+                         figures=not args.no_figures)
     print(f"report written to {where}/")
     return 0
 

@@ -1005,11 +1005,12 @@ def _case_report(cr: CaseReport) -> str:
         + "\n## Where the time goes (ms per step, median over repetitions)\n\n"
         + _markdown(phases, "no completed runs"))
     tables = ["[Accuracy](accuracy.md)", "[Relative CPU time](relative_cpu.md)"]
-    timeseries_figures(cr)
-    particle_figures(cr)
-    _relative_cpu_figure(cr, rel)
-    _convergence_figure(cr, acc)
-    _pareto_figure(cr)
+    if cr.formats:  # no formats: tables only (--no-figures), most of a report's time saved
+        timeseries_figures(cr)
+        particle_figures(cr)
+        _relative_cpu_figure(cr, rel)
+        _convergence_figure(cr, acc)
+        _pareto_figure(cr)
     if cr.sm["n_particles"].nunique() >= 3:
         scal = scaling_table(cr.sm)
         scal.to_csv(out / "scaling.csv", index=False)
@@ -1021,10 +1022,12 @@ def _case_report(cr: CaseReport) -> str:
             "`bytes_per_added_particle`, the growth of that peak from the next coarser "
             "resolution over the particles added: the method's cost per particle.\n\n"
             + _markdown(scal, "no completed runs"))
-        _scaling_figure(cr, scal)
+        if cr.formats:
+            _scaling_figure(cr, scal)
         tables.append("[Scaling](scaling.md)")
     if cr.cls is not None:
-        for hook, what in ((cr.cls.report_tables, "tables"), (cr.cls.report_figures, "figures")):
+        hooks = ((cr.cls.report_tables, "tables"), (cr.cls.report_figures, "figures"))
+        for hook, what in hooks if cr.formats else hooks[:1]:
             try:
                 hook(cr)
             except Exception as exc:  # a case's own part must not cost the rest of the report
@@ -1082,7 +1085,7 @@ def _load_all(folders: list[Path], note=None) -> tuple[pd.DataFrame, pd.DataFram
 def build(results_dir, out: Path | None = None, registry=None, command: str = "",
           baseline: str | None = None, note=None, particle_fields=(),
           embed_figures: bool | None = None, pdf: bool = False,
-          ranking_reference: Path | None = None) -> Path:
+          ranking_reference: Path | None = None, figures: bool = True) -> Path:
     """Write the report of results_dir (a folder, or a list of folders read as one) into out
     (default results_dir/report): one set of tables and figures per case (in a subfolder per
     case when there are several), the scorecard, index.md and index.html. ``baseline`` is the
@@ -1091,7 +1094,8 @@ def build(results_dir, out: Path | None = None, registry=None, command: str = ""
     is not loaded here); ``embed_figures``: the figures inside index.html (True), linked (False) or
     inside when they total at most html_report.EMBED_LIMIT bytes (None);
     ``pdf``: every figure also as a PDF (vector) file; ``ranking_reference``: a scorecard.csv
-    whose ranking each case's is compared with (scorecard.agreement)."""
+    whose ranking each case's is compared with (scorecard.agreement); ``figures=False``: the
+    tables and pages without any figure (a case's report_figures is not called)."""
     from shiftbench.provenance import versions
     folders = [Path(f) for f in (results_dir if isinstance(results_dir, (list, tuple))
                                  else [results_dir])]
@@ -1129,7 +1133,7 @@ def build(results_dir, out: Path | None = None, registry=None, command: str = ""
         where = results.real_folder(out / folder) if len(cases) > 1 else out
         cr = CaseReport(section, cls, cts, csm, results_dir, where, baseline,
                         particle_fields=tuple(particle_fields),
-                        formats=("png", "pdf") if pdf else ("png",))
+                        formats=(("png", "pdf") if pdf else ("png",)) if figures else ())
         tables = _case_report(cr)
         reports.append(cr)
         prefix = f"{folder}/" if len(cases) > 1 else ""

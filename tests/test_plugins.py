@@ -156,7 +156,7 @@ def test_failing_plugin_fails_its_run_only(tmp_path):
     ts = pd.read_parquet(tmp_path / "r" / "timeseries.parquet")
     assert set(ts.shifter) >= {"no_shifting", "explodes", "delta_plus"}
     # failed and diverged runs are reported with their status, not a traceback
-    rep = shiftbench("report", str(tmp_path / "r"), "--plugins-dir", str(tmp_path))
+    rep = shiftbench("report", str(tmp_path / "r"), "--plugins-dir", str(tmp_path), "--no-figures")
     assert rep.returncode == 0, rep.stderr
     acc = pd.read_csv(tmp_path / "r" / "report" / "accuracy.csv").set_index("label")
     assert acc.loc["collapse", "status"] == "failed" and acc.loc["explodes", "status"] == "failed"
@@ -178,7 +178,7 @@ def test_report_of_runs_that_never_sampled(tmp_path):
                      "no_setup", "--dx", "0.1", "--output", str(tmp_path / "r"))
     assert out.returncode == 1, out.stderr  # the run did not complete: said, exit 1
     assert "failed" in out.stdout and "no memory for you" in out.stdout
-    rep = shiftbench("report", str(tmp_path / "r"))
+    rep = shiftbench("report", str(tmp_path / "r"), "--no-figures")
     assert rep.returncode == 0, rep.stderr
     acc = pd.read_csv(tmp_path / "r" / "report" / "accuracy.csv")
     assert acc.status.tolist() == ["failed"]

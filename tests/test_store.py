@@ -265,11 +265,11 @@ def test_report_says_when_a_case_is_not_registered_and_sorts_by_dx(tmp_path, ok)
     for dx in ("0.1", "0.08"):
         assert shiftbench("run", "oscillating_droplet", "--shifter", "no_shifting", "--dx", dx,
                           "--t-end", "0.01", "--output", str(out), "--quiet").returncode == 0
-    rep = shiftbench("report", str(out))
+    rep = shiftbench("report", str(out), "--no-figures")  # what is checked is tables and text
     assert rep.returncode == 0, rep.stderr
     acc = pd.read_csv(out / "report" / "accuracy.csv")
     assert list(acc["dx"]) == sorted(acc["dx"], reverse=True)
-    hidden = shiftbench("report", str(out), "--block", "oscillating_droplet")
+    hidden = shiftbench("report", str(out), "--block", "oscillating_droplet", "--no-figures")
     assert hidden.returncode == 0
     assert "case 'oscillating_droplet' is not registered here" in hidden.stderr
 

@@ -159,7 +159,8 @@ def test_a_sweep_over_a_case_parameter_is_one_part_per_value(tmp_path):
     run_file = tmp_path / "sweep.toml"
     run_file.write_text(CASE_SWEEP)
     out = tmp_path / "res"
-    res = shiftbench("suite", str(run_file), "--profile", "tiny", "--output", str(out))
+    res = shiftbench("suite", str(run_file), "--profile", "tiny", "--output", str(out),
+                     "--no-figures")
     assert res.returncode == 0, res.stderr
     card = pd.read_csv(out / "report" / "scorecard.csv")
     parts = ["elliptical_drop[A0=50]", "elliptical_drop[A0=100]"]
@@ -195,7 +196,7 @@ def test_variants_of_one_method_side_by_side(tmp_path, registry):
     assert runs[1].shifter_params == {"cg_rtol": 1e-5, "free_surface": "band"}
     out = tmp_path / "res"
     res = shiftbench("suite", str(run_file), "--profile", "tiny", "--output", str(out),
-                     "--baseline", "lniips[cg_rtol=1e-05]")
+                     "--baseline", "lniips[cg_rtol=1e-05]", "--no-figures")
     assert res.returncode == 0, res.stderr
     sm = pd.read_parquet(out / "summary.parquet")
     assert sm.label.tolist() == ["lniips[cg_rtol=1e-05]", "lniips[cg_rtol=1e-05,free_surface=band]",
@@ -263,11 +264,17 @@ def test_a_method_without_its_ratio_is_told_why(tmp_path):
         run = shiftbench("run", "oscillating_droplet", "--dx", "0.1", "--t-end", "0.05",
                          "--shifter", shifter, "--threads", "1", "--quiet", "--output", str(out))
         assert run.returncode == 0, run.stderr
-    rep = shiftbench("report", str(out), "--baseline", "no_shifting")
+    rep = shiftbench("report", str(out), "--baseline", "no_shifting", "--no-figures")
     assert rep.returncode == 0, rep.stderr
     text = (out / "report" / "relative_cpu.md").read_text()
     assert "`delta_plus` at dx = 0.1: its baseline ran in another invocation" in text, text
     assert "rerun the cell" in text
+    # --no-figures: the tables and both pages, not one figure
+    assert not list((out / "report").rglob("*.png")) and "<img" not in (
+        out / "report" / "index.html").read_text()
+    assert {"accuracy.csv", "scorecard.md", "index.md"} <= {p.name for p in (out / "report").iterdir()}
+    both = shiftbench("report", str(out), "--pdf", "--no-figures")
+    assert both.returncode == 2 and both.stderr.count("\n") == 1 and "--no-figures" in both.stderr
 
 
 def test_a_reading_over_the_run_is_its_rms_or_its_largest_magnitude():
