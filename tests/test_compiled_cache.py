@@ -4,7 +4,9 @@ of a fresh-cache run, bit for bit, or a one-line error; never a signal, never ot
 Each test works on a cache folder of its own (NUMBA_CACHE_DIR): a copy of the test session's
 warm cache where the hazard needs compiled entries to damage, an empty one where it needs a
 cold compile (a killed compile, Ctrl-C while priming), so that only those compile from
-nothing; they use the smallest runs that exercise the path (droplet dx 0.1).
+nothing; they use the smallest runs that exercise the path (droplet dx 0.1). Those that
+compile much (from nothing, or the neighbour search again) are marked cold_cache: the second
+of README.md's two test commands runs them.
 """
 import json
 import os
@@ -104,6 +106,7 @@ def search_entries(cache: Path, name: str):
     return sorted(checkout_folder(cache).glob(f"neighbors.{name}-*.nbc"))
 
 
+@pytest.mark.cold_cache
 def test_damaged_entries_are_compiled_again(tmp_path, warm_run):
     """Swapped data files of one function's two entries, then truncated files: the right
     pair counts every time; then `shiftbench cache` shows the folder and clears it."""
@@ -155,6 +158,7 @@ def test_a_caller_compiled_against_cached_parallel_callees_runs_when_loaded(tmp_
     assert search(cache) == {"counts": brute_counts(), "rejected": []}  # loaded: no signal
 
 
+@pytest.mark.cold_cache
 def test_another_checkouts_entries_are_stale_not_damaged(tmp_path, warm_run):
     """Entries sealed by other sources (another checkout or version of shiftbench writing into
     the same folder, here a faked digest) are compiled again and counted as stale, not as
@@ -224,6 +228,7 @@ def test_a_later_run_loads_the_same_numbers(tmp_path, warm_run):
     pd.testing.assert_frame_equal(numbers(tmp_path / "later"), warm_run, check_exact=True)
 
 
+@pytest.mark.cold_cache
 @pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="needs Linux /proc")
 def test_a_killed_compile_then_two_first_runs_at_once(tmp_path, warm_run):
     """A compile killed half-way (SIGKILL to its whole process group) leaves nothing that
@@ -247,6 +252,7 @@ def test_a_killed_compile_then_two_first_runs_at_once(tmp_path, warm_run):
         pd.testing.assert_frame_equal(numbers(tmp_path / f"run{k}"), warm_run, check_exact=True)
 
 
+@pytest.mark.cold_cache
 @pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="needs Linux /proc")
 def test_ctrl_c_during_priming_stops_the_compile(tmp_path):
     cache = tmp_path / "cache"
@@ -284,6 +290,7 @@ def shiftbench_compiled_checks():
 """
 
 
+@pytest.mark.cold_cache
 @pytest.mark.parametrize("crash", ["entry", "code"])
 def test_a_crash_clears_the_cache_only_when_the_cache_causes_it(tmp_path, warm_run, crash):
     """A crash in the priming child runs it again on an empty cache of its own: a crash that
@@ -334,6 +341,7 @@ def shiftbench_register_shifters():
 """
 
 
+@pytest.mark.cold_cache
 def test_a_plugin_that_crashes_its_warm_up_fails_alone(tmp_path, warm_run):
     """A shifter that kills the process in its warm-up: its run is failed with a reason
     naming it and the stage, the other method runs, the cache is not cleared."""
@@ -382,6 +390,7 @@ def shiftbench_register_shifters():
 """
 
 
+@pytest.mark.cold_cache
 def test_a_plugin_held_in_compiled_code_in_its_warm_up_is_bounded_by_the_timeout(tmp_path,
                                                                                  warm_run):
     """--timeout bounds the warm-up even where the child's alarm cannot reach (a compiled

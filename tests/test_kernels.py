@@ -118,6 +118,7 @@ def test_how_each_kernel_conditions_the_implicit_system(jitter):
     assert wider.min() < 0.0 < wider.max()
 
 
+@pytest.mark.cold_cache
 def test_every_kernel_passes_the_kernel_tests(tmp_path):
     """The tests above in a process that compiles the other kernel, with its own cache folder
     (numba's key does not know the kernel inlined into an entry)."""

@@ -233,6 +233,7 @@ def test_no_shift_towards_a_wall_from_within_dx():
     assert np.array_equal(np.delete(dr, low, axis=1), np.delete(before, low, axis=1))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", [*SHIFTERS, "lniips[free_surface=reference]"])
 def test_dam_break_keeps_the_fluid_out_of_the_walls(registry, name):
     """Dam break, H/dx = 20, through t sqrt(g/H) = 7 (collapse, impact, run-up, plunging
