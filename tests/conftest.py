@@ -11,19 +11,26 @@ from shiftbench.registry import load
 from shiftbench.sph.surface import detect_surface
 
 
+#: inside a pytest-xdist worker (the test commands run two on two cores)
+IN_A_WORKER = "PYTEST_XDIST_WORKER" in os.environ
+
+
 def pytest_configure(config):
-    # Two pytest-xdist workers share two cores. OpenMP threads that wait by spinning (libgomp's
-    # default) take the core the other worker needs: a dam break test beside a copy of itself,
-    # both on numba's default two threads, took 150 s instead of 9 s. The passive policy
-    # reaches the subprocesses the tests start too (docs/usage.md, "Threads").
-    os.environ.setdefault("OMP_WAIT_POLICY", "passive")
+    # Two workers share two cores. OpenMP threads that wait by spinning (libgomp's default)
+    # take the core the other worker needs: a dam break test beside a copy of itself, both on
+    # numba's default two threads, took 150 s instead of 9 s. The passive policy reaches the
+    # subprocesses the tests start too (docs/usage.md, "Threads"). A serial run (the
+    # benchmarks: python -m pytest tests/benchmarks) keeps numba's defaults.
+    if IN_A_WORKER:
+        os.environ.setdefault("OMP_WAIT_POLICY", "passive")
 
 
 @pytest.fixture(autouse=True)
 def one_thread_in_process():
-    """Each test's own numba code on one thread (a run on more sets its count itself):
-    beside the other worker a second thread only waits."""
-    numba.set_num_threads(1)
+    """In a worker, each test's own numba code on one thread (a run on more sets its count
+    itself): beside the other worker a second thread only waits."""
+    if IN_A_WORKER:
+        numba.set_num_threads(1)
 
 
 @pytest.fixture(scope="session")
