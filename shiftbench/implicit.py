@@ -339,7 +339,8 @@ class ImplicitShifter(Shifter):
                 stop = "max_outer"
             if stop is not None:
                 break
-            d = self._solve(x, vol[rows], nl, h, rows, g, ctx)
+            # C order whichever solve made it: increment_scale compiles for one layout only
+            d = np.ascontiguousarray(self._solve(x, vol[rows], nl, h, rows, g, ctx))
             if np.isfinite(cap):
                 lam = increment_scale(s, d, cap)
                 d *= lam if self.cap_mode == "particle" else lam.min()
