@@ -1026,8 +1026,10 @@ def _case_report(cr: CaseReport) -> str:
             _scaling_figure(cr, scal)
         tables.append("[Scaling](scaling.md)")
     if cr.cls is not None:
-        hooks = ((cr.cls.report_tables, "tables"), (cr.cls.report_figures, "figures"))
-        for hook, what in hooks if cr.formats else hooks[:1]:
+        hooks = [(cr.cls.report_tables, "tables")]
+        if cr.formats:
+            hooks.append((cr.cls.report_figures, "figures"))
+        for hook, what in hooks:
             try:
                 hook(cr)
             except Exception as exc:  # a case's own part must not cost the rest of the report
