@@ -2,8 +2,6 @@
 that went keeps working with a DeprecationWarning naming its replacement, plugins written
 against 0.1 pass check-plugin, and declarations are checked when a plugin is registered."""
 import dataclasses
-import subprocess
-import sys
 import warnings
 from pathlib import Path
 
@@ -15,6 +13,8 @@ from shiftbench import api
 from shiftbench.registry import load
 from shiftbench.sph.surface import detect_surface
 from shiftbench.testing import _lattice, _shift, _walled, run_case_checks, run_checks
+
+import command
 
 OLD_PLUGINS = Path(__file__).parent / "api_0_1"
 
@@ -82,8 +82,7 @@ def test_the_version_is_public_and_recorded():
     assert api.API_VERSION == shiftbench.API_VERSION == "0.2"
     from shiftbench.provenance import versions
     assert versions()["api"] == api.API_VERSION
-    out = subprocess.run([sys.executable, "-m", "shiftbench.cli", "list", "-v", "shifters"],
-                         capture_output=True, text=True)
+    out = command.shiftbench("list", "-v", "shifters")
     assert f"plugin API {api.API_VERSION}" in out.stdout
     changelog = (Path(__file__).parents[1] / "CHANGELOG.md").read_text()
     assert f"API {api.API_VERSION}" in changelog
@@ -129,8 +128,7 @@ def test_plugins_written_for_0_1_pass_check_plugin():
 
 
 def test_check_plugin_lists_the_deprecations():
-    out = subprocess.run([sys.executable, "-m", "shiftbench.cli", "check-plugin", "old_lind",
-                          "--plugins-dir", str(OLD_PLUGINS)], capture_output=True, text=True)
+    out = command.shiftbench("check-plugin", "old_lind", "--plugins-dir", OLD_PLUGINS)
     assert out.returncode == 0, out.stdout + out.stderr
     assert "deprecated: ShiftContext.wall" in out.stdout
 
@@ -164,8 +162,7 @@ def test_unknown_shifter_names_the_file_that_defines_it(tmp_path):
     (tmp_path / "my_plugins").mkdir()
     (tmp_path / "my_plugins" / "shiftbench_lind.py").write_text(
         (OLD_PLUGINS / "old_lind.py").read_text().replace('"old_lind"', '"lind"'))
-    out = subprocess.run([sys.executable, "-m", "shiftbench.cli", "run", "oscillating_droplet",
-                          "--shifter", "lind"], cwd=tmp_path, capture_output=True, text=True)
+    out = command.shiftbench("run", "oscillating_droplet", "--shifter", "lind", cwd=tmp_path)
     assert out.returncode == 2
     assert ("unknown shifter 'lind'" in out.stderr and "my_plugins/shiftbench_lind.py defines it: "
             "add --plugins-dir my_plugins" in out.stderr), out.stderr

@@ -2,10 +2,11 @@
 import json
 import re
 import subprocess
-import sys
 
 import pandas as pd
 import pytest
+
+from command import shiftbench
 
 from shiftbench.registry import load
 from shiftbench.simulation import sample_times
@@ -20,10 +21,6 @@ SUMMARY_COLUMNS = (
     "shift_wall_s particle_steps_per_s threads threading_layer omp_wait_policy git_sha "
     "version_numpy version_numba").split()
 
-
-def shiftbench(*args):
-    return subprocess.run([sys.executable, "-m", "shiftbench.cli", *args], capture_output=True,
-                          text=True, timeout=300)
 
 
 def test_list_shows_builtins_with_origin():
@@ -137,10 +134,9 @@ def test_default_threads_never_exceed_the_free_cores(monkeypatch):
 
 def test_count_instructions_without_valgrind_is_one_line(tmp_path):
     """Checked before any run: no valgrind on the PATH is a one-line error, exit 2."""
-    out = subprocess.run([sys.executable, "-m", "shiftbench.cli", "run", "oscillating_droplet",
-                          "--shifter", "no_shifting", "--count-instructions", "5",
-                          "--output", str(tmp_path / "res")], capture_output=True, text=True,
-                         timeout=120, env={"PATH": str(tmp_path), "HOME": str(tmp_path)})
+    out = shiftbench("run", "oscillating_droplet", "--shifter", "no_shifting",
+                     "--count-instructions", "5", "--output", tmp_path / "res",
+                     env={"PATH": str(tmp_path), "HOME": str(tmp_path)})
     assert out.returncode == 2, out.stderr
     assert "--count-instructions needs valgrind" in out.stderr
     assert len(out.stderr.strip().splitlines()) == 1 and not (tmp_path / "res").exists()

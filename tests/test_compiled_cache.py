@@ -6,7 +6,7 @@ warm cache where the hazard needs compiled entries to damage, an empty one where
 cold compile (a killed compile, Ctrl-C while priming), so that only those compile from
 nothing; they use the smallest runs that exercise the path (droplet dx 0.1). Those that
 compile much (from nothing, or the neighbour search again) are marked cold_cache: the second
-of README.md's two test commands runs them.
+of README.md's two test commands runs them (``--dist loadgroup``: spread over both workers).
 """
 import json
 import os

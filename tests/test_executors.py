@@ -13,6 +13,8 @@ from shiftbench import executors, results, suite
 from shiftbench.machine import hygiene
 from shiftbench.report import CaseReport, relative_cpu_table
 
+import command
+
 TWO_CELLS = """
 name = "two_cells"
 case = "oscillating_droplet"
@@ -26,8 +28,7 @@ case = { dx = [0.1, 0.08], t_end = 0.3 }
 
 
 def shiftbench(*args, env=None):
-    return subprocess.run([sys.executable, "-m", "shiftbench.cli", *args], capture_output=True,
-                          text=True, timeout=600, env={**os.environ, **(env or {})})
+    return command.shiftbench(*args, timeout=600, env={**os.environ, **(env or {})})
 
 
 @pytest.fixture
@@ -228,12 +229,9 @@ def test_every_run_records_the_machine_and_its_memory(registry):
 def test_a_dry_run_says_what_would_run_and_runs_nothing(tmp_path):
     """--dry-run without SLURM (in-process and with --jobs): each run with its particles,
     steps and a least time, the total, and no results folder."""
-    import subprocess
-    import sys
     for extra in ([], ["--jobs", "2"]):
-        out = subprocess.run([sys.executable, "-m", "shiftbench", "suite", "taylor_green",
-                              "--profile", "smoke", "--dry-run", "--output", str(tmp_path / "o"),
-                              *extra], capture_output=True, text=True, timeout=120)
+        out = command.shiftbench("suite", "taylor_green", "--profile", "smoke", "--dry-run",
+                                 "--output", tmp_path / "o", *extra, timeout=120)
         assert out.returncode == 0, out.stderr
         lines = out.stdout.rstrip().splitlines()
         assert any(line.startswith("  taylor_green delta_plus dx 0.05 r0: 400 particles, 267 steps")

@@ -9,10 +9,8 @@ import pytest
 from shiftbench.spec import RunSpec, canonical, parse_variant, unique
 from shiftbench.suite import load, plan
 
+from command import shiftbench
 
-def shiftbench(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "shiftbench", *args], capture_output=True,
-                          text=True, timeout=300, cwd=cwd)
 
 
 def spec(params, **kw):
@@ -127,9 +125,8 @@ def _tbb_usable() -> bool:
      "SHIFTBENCH_KERNEL='cubic' is not a kernel; choose one of wendland_c2, quintic_spline"),
 ])
 def test_numba_settings_from_the_environment_are_one_line(tmp_path, env, message):
-    out = subprocess.run([sys.executable, "-m", "shiftbench", "run", "oscillating_droplet",
-                          "--shifter", "no_shifting", "--output", str(tmp_path / "o")],
-                         capture_output=True, text=True, env={**os.environ, **env}, timeout=120)
+    out = shiftbench("run", "oscillating_droplet", "--shifter", "no_shifting", "--output",
+                     tmp_path / "o", env={**os.environ, **env})
     assert out.returncode == 2 and message in out.stderr, out.stderr
     assert len(out.stderr.strip().splitlines()) == 1 and not (tmp_path / "o").exists()
 
@@ -138,12 +135,9 @@ def test_a_cache_path_that_loops_is_one_line_and_version_still_works(tmp_path):
     (tmp_path / "a").symlink_to(tmp_path / "b")
     (tmp_path / "b").symlink_to(tmp_path / "a")
     env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "a")}
-    version = subprocess.run([sys.executable, "-m", "shiftbench", "--version"], env=env,
-                             capture_output=True, text=True, timeout=120)
+    version = shiftbench("--version", env=env)
     assert version.returncode == 0 and "plugin API" in version.stdout, version.stderr
-    run = subprocess.run([sys.executable, "-m", "shiftbench", "run", "oscillating_droplet",
-                          "--shifter", "no_shifting"], env=env, capture_output=True, text=True,
-                         timeout=120)
+    run = shiftbench("run", "oscillating_droplet", "--shifter", "no_shifting", env=env)
     assert run.returncode == 2 and "is a symbolic link loop" in run.stderr, run.stderr
     assert len(run.stderr.strip().splitlines()) == 1
 
@@ -155,9 +149,8 @@ def test_a_cache_folder_that_cannot_be_used_is_one_line(tmp_path, where, message
     without a word (a run measured compile 40 s inside it); the command refuses instead."""
     (tmp_path / "file").write_text("a user's file")
     env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / where)}
-    run = subprocess.run([sys.executable, "-m", "shiftbench", "run", "oscillating_droplet",
-                          "--shifter", "no_shifting", "--output", str(tmp_path / "o")], env=env,
-                         capture_output=True, text=True, timeout=120)
+    run = shiftbench("run", "oscillating_droplet", "--shifter", "no_shifting", "--output",
+                     tmp_path / "o", env=env)
     assert run.returncode == 2 and message in run.stderr, run.stderr
     assert len(run.stderr.strip().splitlines()) == 1 and not (tmp_path / "o").exists()
     assert (tmp_path / "file").read_text() == "a user's file"
@@ -184,15 +177,13 @@ def test_a_closed_standard_error_changes_nothing_else():
 def test_a_profile_that_needs_another_kernel_is_one_line(tmp_path):
     """The sensitivity suite's quintic_spline profile under the default kernel: one line that
     names the variable to set, exit 2, nothing run; under that kernel the plan is made."""
-    args = [sys.executable, "-m", "shiftbench", "suite", "sensitivity", "--profile",
-            "quintic_spline", "--dry-run", "--output", str(tmp_path / "o")]
-    out = subprocess.run(args, capture_output=True, text=True, timeout=120,
-                         env={k: v for k, v in os.environ.items() if k != "SHIFTBENCH_KERNEL"})
+    args = ["suite", "sensitivity", "--profile", "quintic_spline", "--dry-run", "--output",
+            str(tmp_path / "o")]
+    out = shiftbench(*args, env={k: v for k, v in os.environ.items() if k != "SHIFTBENCH_KERNEL"})
     assert out.returncode == 2, out.stderr
     assert "runs the kernel quintic_spline: set SHIFTBENCH_KERNEL=quintic_spline" in out.stderr
     assert len(out.stderr.strip().splitlines()) == 1 and not (tmp_path / "o").exists()
-    ok = subprocess.run(args, capture_output=True, text=True, timeout=120,
-                        env={**os.environ, "SHIFTBENCH_KERNEL": "quintic_spline"})
+    ok = shiftbench(*args, env={**os.environ, "SHIFTBENCH_KERNEL": "quintic_spline"})
     assert ok.returncode == 0 and "3 of 3 run(s) to make" in ok.stdout, ok.stderr
 
 

@@ -2,13 +2,13 @@
 one-file plugins, blocking, broken plugins, plugins that fail during a run."""
 import os
 import re
-import subprocess
-import sys
 import textwrap
 from pathlib import Path
 
 import pandas as pd
 import pytest
+
+import command
 
 GUIDE = Path(__file__).resolve().parents[1] / "docs" / "shifter-contract.md"
 
@@ -26,8 +26,7 @@ def shiftbench(*args, path=None, env=None):
     environ = {**os.environ, **(env or {})}
     if path:
         environ["PYTHONPATH"] = os.pathsep.join([str(path), environ.get("PYTHONPATH", "")])
-    return subprocess.run([sys.executable, "-m", "shiftbench.cli", *args], capture_output=True,
-                          text=True, timeout=300, env=environ)
+    return command.shiftbench(*args, timeout=300, env=environ)
 
 
 def readme_plugin_source() -> str:

@@ -2,8 +2,6 @@
 particles as VTK files for ParaView."""
 import base64
 import shutil
-import subprocess
-import sys
 import xml.etree.ElementTree as ET
 from html.parser import HTMLParser
 from pathlib import Path
@@ -15,10 +13,8 @@ import pytest
 from shiftbench import scorecard
 from shiftbench.api import Metric, Reading
 
+from command import shiftbench
 
-def shiftbench(*args):
-    return subprocess.run([sys.executable, "-m", "shiftbench.cli", *args], capture_output=True,
-                          text=True, timeout=600)
 
 
 def test_scorecard_ranks_by_magnitude_with_ties():

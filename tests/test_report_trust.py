@@ -4,8 +4,6 @@ from a table never become paths out of their folder, and links planted in the fo
 report or an export writes are never written through (docs/usage.md, "What a report
 trusts")."""
 import shutil
-import subprocess
-import sys
 import textwrap
 from html.parser import HTMLParser
 
@@ -13,6 +11,8 @@ import pandas as pd
 import pytest
 
 from shiftbench import markup
+
+from command import shiftbench
 
 HOSTILE = "<script>alert(1)</script><img src=x onerror=alert(2)>[go](javascript:alert(3))"
 
@@ -56,10 +56,6 @@ HOSTILE_CASE = textwrap.dedent('''
         return [HostilePatch]
 ''') % HOSTILE
 
-
-def shiftbench(*args):
-    return subprocess.run([sys.executable, "-m", "shiftbench.cli", *args], capture_output=True,
-                          text=True, timeout=600)
 
 
 class _Tags(HTMLParser):

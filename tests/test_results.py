@@ -4,6 +4,8 @@ import pytest
 
 from shiftbench import results
 
+import command
+
 
 def test_failed_write_keeps_previous_tables(tmp_path, monkeypatch):
     results.append_run(tmp_path, [{"run_id": "a", "t": 0.0}], {"run_id": "a", "status": "completed"})
@@ -32,14 +34,11 @@ def test_rerun_with_same_id_replaces_rows(tmp_path):
 
 def _run(out, t_end, crash=None):
     import os
-    import subprocess
-    import sys
     env = {**os.environ, **({"SHIFTBENCH_CRASH_AT": crash} if crash else {})}
-    return subprocess.run(
-        [sys.executable, "-m", "shiftbench.cli", "run", "oscillating_droplet", "--shifter",
-         "no_shifting", "--dx", "0.1", "--t-end", str(t_end), "--sample-dt", "0.02",
-         "--threads", "1", "--output", str(out), "--quiet"],
-        capture_output=True, text=True, timeout=300, env=env)
+    return command.shiftbench(
+        "run", "oscillating_droplet", "--shifter", "no_shifting", "--dx", "0.1", "--t-end",
+        t_end, "--sample-dt", "0.02", "--threads", "1", "--output", out, "--quiet",
+        timeout=300, env=env)
 
 
 def test_killed_between_the_two_tables_reads_as_old_or_new(tmp_path):

@@ -8,6 +8,8 @@ import pytest
 
 from shiftbench import scorecard
 
+import command
+
 
 def _card(rows):
     """A scorecard from (case, headline, dx, label, value) rows, ranked as the report ranks."""
@@ -68,14 +70,11 @@ def test_the_ranking_against_a_reference_is_a_rank_correlation_per_case():
 
 @pytest.mark.parametrize("content", [None, "a,b\n1,2\n"], ids=["missing", "other_table"])
 def test_a_ranking_reference_that_is_no_scorecard_is_refused_before_any_run(tmp_path, content):
-    import subprocess
-    import sys
     ref = tmp_path / "ref.csv"
     if content is not None:
         ref.write_text(content)
-    out = subprocess.run([sys.executable, "-m", "shiftbench", "suite", "table2", "--profile",
-                          "smoke", "--ranking-reference", str(ref), "--output",
-                          str(tmp_path / "o")], capture_output=True, text=True, timeout=120)
+    out = command.shiftbench("suite", "table2", "--profile", "smoke", "--ranking-reference", ref,
+                             "--output", tmp_path / "o", timeout=120)
     assert out.returncode == 2 and "--ranking-reference" in out.stderr, out.stderr
     assert len(out.stderr.strip().splitlines()) == 1 and not (tmp_path / "o").exists()
 

@@ -66,12 +66,14 @@ def droplet_runs(registry):
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("droplet_convergence")  # one worker computes droplet_runs
 @pytest.mark.parametrize("dx", [0.05, 0.025])
 def test_semi_major_axis_at_first_maximum(droplet_runs, dx):
     assert abs(droplet_runs[dx][0][0]) < 0.015
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("droplet_convergence")
 def test_axis_error_converges(droplet_runs):
     assert abs(droplet_runs[0.025][1][0]) < abs(droplet_runs[0.05][1][0])
 

@@ -11,6 +11,8 @@ import pytest
 
 from shiftbench import results
 
+from command import shiftbench
+
 OK = """
 name = "ok"
 case = "oscillating_droplet"
@@ -21,10 +23,6 @@ dx = 0.1
 t_end = 0.01
 """
 
-
-def shiftbench(*args):
-    return subprocess.run([sys.executable, "-m", "shiftbench", *args], capture_output=True,
-                          text=True, timeout=600)
 
 
 @pytest.fixture
@@ -204,10 +202,8 @@ def test_a_thread_left_running_does_not_keep_the_command_alive(tmp_path):
     plugins = tmp_path / "plugins"
     plugins.mkdir()
     (plugins / "spawns.py").write_text(THREAD)
-    out = subprocess.run([sys.executable, "-m", "shiftbench", "run", "oscillating_droplet",
-                          "--plugins-dir", str(plugins), "--shifter", "spawns", "--dx", "0.1",
-                          "--t-end", "0.01", "--output", str(tmp_path / "r"), "--quiet"],
-                         capture_output=True, text=True, timeout=300)
+    out = shiftbench("run", "oscillating_droplet", "--plugins-dir", plugins, "--shifter", "spawns",
+                     "--dx", "0.1", "--t-end", "0.01", "--output", tmp_path / "r", "--quiet")
     assert out.returncode == 0, out.stderr
     assert results.read_summary(tmp_path / "r").status.item() == "completed"
 

@@ -1,8 +1,6 @@
 """Suites (TOML run files, resume, --force) and reports built from the tables alone."""
 import json
 import re
-import subprocess
-import sys
 
 import numpy as np
 import pandas as pd
@@ -11,6 +9,8 @@ import pytest
 
 from shiftbench import suite
 from shiftbench.api import ParameterError
+
+from command import shiftbench
 
 TINY = """
 name = "tiny"
@@ -25,10 +25,6 @@ case = { dx = 0.1, t_end = 0.2 }
 delta_plus = { max_shift = 0.01 }
 """
 
-
-def shiftbench(*args):
-    return subprocess.run([sys.executable, "-m", "shiftbench.cli", *args], capture_output=True,
-                          text=True, timeout=300)
 
 
 def test_builtin_table2_suite_plans_interleaved_runs(registry):
@@ -382,8 +378,7 @@ def test_list_suites_gives_each_profiles_runs_and_a_time():
         assert rows["table2"]["profiles"][profile]["runs"] == len(specs)
     paper, quick = (rows["table2"]["profiles"][p]["particle_steps"] for p in ("paper", "quick"))
     assert paper > 50 * quick  # dx 0.01 against 0.05: 25x the particles, 5x the steps
-    out = subprocess.run([sys.executable, "-m", "shiftbench", "list", "suites"],
-                         capture_output=True, text=True)
+    out = shiftbench("list", "suites")
     assert out.returncode == 0, out.stderr
     assert f"quick (default): {rows['table2']['profiles']['quick']['runs']} run(s)" in out.stdout
     assert all(f"  {name}  [" in out.stdout for name in rows)
