@@ -6,7 +6,6 @@ import textwrap
 from pathlib import Path
 
 import pandas as pd
-import pytest
 
 import command
 

@@ -1,7 +1,6 @@
 """The result store against a hostile user: no result lost, none mislabelled, every damaged
 input a one-line error (tiny runs: droplet dx 0.1, t_end 0.01)."""
 import json
-import os
 import subprocess
 import sys
 import textwrap
@@ -231,7 +230,6 @@ def test_parallel_configs_are_checked(tmp_path, text, message):
 
 def test_a_full_disk_is_one_line(tmp_path, ok):
     """ulimit -f: a write past the limit fails with EFBIG, as a full disk fails with ENOSPC."""
-    import resource
     out = tmp_path / "X"
     code = ("import resource, sys; resource.setrlimit(resource.RLIMIT_FSIZE, (30 * 1024, "
             "30 * 1024)); from shiftbench.cli import entry; sys.argv = ['shiftbench'] + "
