@@ -6,7 +6,7 @@ handlers, standard streams; `os._exit` ends it, not the test), as with ``subproc
 The difference is where it starts: the standard library's multiprocessing "forkserver"
 imports pandas, pyarrow, scipy and matplotlib once, and each command forks from it. Measured
 on the 2-core test machine: a warm-cache `shiftbench run` of the smallest droplet, 2.2-2.7 s
-as ``python -m shiftbench``, 0.9-1.1 s forked; `shiftbench list`, 0.7 s and 0.33 s. The
+as ``python -m shiftbench``, 0.8-1.1 s forked; `shiftbench list`, 0.7 s and 0.33 s. The
 quick test command starts about 250 of them.
 
 numba and shiftbench are not preloaded: both read the environment when imported (numba its
