@@ -25,6 +25,20 @@ def pytest_configure(config):
         os.environ.setdefault("OMP_WAIT_POLICY", "passive")
 
 
+#: long and independent of each other: spread over the workers one test at a time
+SPREAD = ("slow", "cold_cache")
+
+
+def pytest_collection_modifyitems(config, items):
+    """For ``--dist loadgroup`` (README.md, "Tests"): a file's tests run on one worker, so its
+    module fixtures are computed once (as ``--dist loadfile`` would), except the slow and
+    cold_cache tests, which go to whichever worker is free. xdist sends its largest groups
+    first and single tests last, so the short dam breaks fill the end."""
+    for item in items:
+        if not any(item.get_closest_marker(m) for m in ("xdist_group", *SPREAD)):
+            item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::")[0]))
+
+
 @pytest.fixture(autouse=True)
 def one_thread_in_process():
     """In a worker, each test's own numba code on one thread (a run on more sets its count

@@ -5,8 +5,9 @@ Each test works on a cache folder of its own (NUMBA_CACHE_DIR): a copy of the te
 warm cache where the hazard needs compiled entries to damage, an empty one where it needs a
 cold compile (a killed compile, Ctrl-C while priming), so that only those compile from
 nothing; they use the smallest runs that exercise the path (droplet dx 0.1). Those that
-compile much (from nothing, or the neighbour search again) are marked cold_cache: the second
-of README.md's two test commands runs them (``--dist loadgroup``: spread over both workers).
+compile much (from nothing, or the neighbour search again) are marked cold_cache: the quick
+subset leaves them out, and README.md's test command spreads them over both workers one by one
+(``--dist loadgroup``, tests/conftest.py).
 """
 import json
 import os
