@@ -34,6 +34,8 @@ def pytest_collection_modifyitems(config, items):
     module fixtures are computed once (as ``--dist loadfile`` would), except the slow and
     cold_cache tests, which go to whichever worker is free. xdist sends its largest groups
     first and single tests last, so the short dam breaks fill the end."""
+    if not config.pluginmanager.hasplugin("xdist"):  # its marker is known only with it
+        return
     for item in items:
         if not any(item.get_closest_marker(m) for m in ("xdist_group", *SPREAD)):
             item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::")[0]))
